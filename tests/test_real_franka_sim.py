@@ -461,7 +461,7 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
         assert measured_rest <= commanded_rest + 0.05
         assert np.all(np.abs(dq[t > commanded_rest + 0.1]) < 0.02)
     finally:
-        driver.velocity_hold_s = 0.1
+        driver.velocity_hold_s = 0.05
         layer.close(close_inner=False)  # keep the module's robot connected
         driver.stop(wait=True)
 
@@ -579,3 +579,44 @@ def test_motion_limit_report(franka_sim, capsys):
             print("  ", line.split("motion limit violated: ")[-1])
     if STRICT:
         assert not lines
+
+
+
+@pytest.mark.franka_sim
+def test_robot_side_velocity_hold_stops_motion_within_100ms(sim_io, capsys):
+    """The first line of the stale-command defence: every velocity target is a franky
+    motion with a duration (``velocity_hold_s``, default 0.05 s = one 40 ms control period
+    plus 10 ms of slack), so the robot's own 1 kHz loop ends it and brings the joints to
+    rest without a message from the host. Timed on the robot's clock (franka-sim runs
+    slower than real time on a loaded 2-core machine; a real robot's clock is real time),
+    from the state read just after the last command."""
+    _home(sim_io)
+    driver = sim_io.driver
+    assert driver.velocity_hold_s == pytest.approx(0.05)
+    # host watchdog out of the way (the velocity lookahead stays at its usual 0.1 s)
+    layer = SafetyLayer(sim_io, SafetyParams(watchdog_timeout_s=5.0, lookahead_s=0.1), fk=forward_kinematics)
+    try:
+        sim_io.wait_for_next_cycle()
+        for _ in range(15):
+            layer.send_joint_velocity(np.array([0.3, 0, 0, 0, 0, 0, 0]))
+            sim_io.wait_for_next_cycle()
+        layer.send_joint_velocity(np.array([0.3, 0, 0, 0, 0, 0, 0]))
+        t_last, r_last = layer._last_cmd_t, driver.read_state().robot_time
+        samples = []
+        while time.monotonic() - t_last < 0.6:
+            st = driver.read_state()
+            samples.append((st.t - t_last, st.robot_time - r_last, st.dq_d[0], st.qd[0]))
+        t, r, dq_d, dq = (np.array(c) for c in zip(*samples))
+        assert np.max(np.abs(dq[t < 0.03])) > 0.25  # it was moving at the last command
+        k_cmd = int(np.argmax((np.abs(dq_d) < 1e-3) & (r > 0)))
+        k_rest = int(np.argmax((np.abs(dq) < 0.02) & (r > 0)))
+        with capsys.disabled():
+            print(
+                f"\nvelocity hold {1e3 * driver.velocity_hold_s:.0f} ms on franka-sim: commanded velocity 0 after {1e3 * r[k_cmd]:.0f} ms "
+                f"robot clock ({1e3 * t[k_cmd]:.0f} ms wall), |dq| < 0.02 after {1e3 * r[k_rest]:.0f} ms robot clock ({1e3 * t[k_rest]:.0f} ms wall)"
+            )
+        assert r[k_rest] <= 0.1
+        assert np.all(np.abs(dq[t > t[k_rest] + 0.1]) < 0.02)  # and stays at rest
+    finally:
+        layer.close(close_inner=False)
+        driver.stop(wait=True)

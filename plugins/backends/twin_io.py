@@ -120,7 +120,7 @@ class TwinRobotIO(RobotIO):
     """
 
     #: a velocity target is dropped to zero after this long without a new command [s]
-    velocity_hold_s: float = 0.1
+    velocity_hold_s: float = 0.05
     #: passive viscous damping left on the arm joints in the twin [N m s/rad] (None: the model's)
     arm_passive_damping: float | None = 0.0
 

@@ -17,7 +17,7 @@ franky's Ruckig re-plans a jerk-limited trajectory from the current state within
 * a position target is a ``JointMotion(..., return_when_finished=False)``: the robot
   holds the last target until told otherwise;
 * a velocity target is a ``JointVelocityMotion`` held for ``velocity_hold_s`` only
-  (default 0.1 s, the safety watchdog's timeout); after that franky brings the joints to
+  (default 0.05 s: one 40 ms control period plus 10 ms of slack); after that franky brings the joints to
   rest and the motion ends.
 
 Units: m, rad, s.
@@ -258,7 +258,7 @@ class FrankyDriver(ArmDriver):
         host: str,
         relative_dynamics_factor: float = 1.0,
         position_mode: Literal["trajectory", "impedance"] = "trajectory",
-        velocity_hold_s: float = 0.1,
+        velocity_hold_s: float = 0.05,
         realtime: bool = False,
         with_gripper: bool = True,
         gripper_poll_s: float = 0.02,

@@ -71,7 +71,7 @@ class FrankyIOParams(BaseModel):
     )
     impedance_k: tuple[float, ...] | None = Field(None, description="Joint stiffness [Nm/rad], 7 values; None = the robot's default.")
     impedance_d: tuple[float, ...] | None = Field(None, description="Joint damping [Nms/rad] (impedance mode only).")
-    velocity_hold_s: float = Field(0.1, gt=0.0, description="A velocity target is held this long if no new one arrives.")
+    velocity_hold_s: float = Field(0.05, gt=0.0, description="A velocity target is held this long if no new one arrives.")
     realtime: bool = Field(True, description="Require a PREEMPT_RT kernel (franky RealtimeConfig.Enforce).")
     joint_limits: Literal["panda", "fr3"] = Field("panda", description="Limit table franky plans within: the Panda's (FER) or the FR3's.")
     dynamics_margin: float = Field(0.9, gt=0.0, le=1.0, description="Fraction of those limits given to franky's planner.")

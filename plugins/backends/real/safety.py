@@ -28,10 +28,17 @@ Joint velocity target ``v*``:
 
 Steps 4-5 are hard limits: they may brake harder than the acceleration cap of step 3.
 ``lookahead_s`` defaults to the watchdog timeout, the longest time one velocity command
-can act (franky holds a velocity target for the same time, then stops on its own).
+can act (franky holds a velocity target for ``velocity_hold_s``, 0.05 s by default, then
+stops on its own; the watchdog is the bound if that hold is raised).
 
-Besides the filters: a stale-command watchdog thread (no new arm command within
-``watchdog_timeout_s`` -> ``stop()``), an abort key (a ``threading.Event`` or callable the
+The stale-command defence has two lines. On the robot: a velocity target is a franky
+motion with a duration, which the robot's 1 kHz loop ends on its own, without a message
+from the host (at rest <= 100 ms after the last command on franka-sim; a position target
+is simply reached and held). On the host: a watchdog thread (no new arm command within
+``watchdog_timeout_s`` -> ``stop()``, logged as an intervention) catches a stalled policy
+loop in every mode, impedance tracking included; its stop is a motion switch, which
+franky performs within 45-260 ms on a loaded non-real-time machine. Besides the filters:
+an abort key (a ``threading.Event`` or callable the
 operator loop sets; the arm is stopped at once from the watchdog thread and the next call
 raises :class:`OperatorAbort`), dry-run mode (everything runs and is checked and logged,
 nothing is sent to the wrapped robot: camera and policy run with the arm still),
