@@ -12,6 +12,7 @@ from actionbench.core.experiments import load_experiment
 from actionbench.core.results import EPISODE_COLUMNS, eval_dir
 from actionbench.plugins.backends.episode_loop import start_poses
 from actionbench.plugins.report.reproduce import PolicyRun, backend_for, evaluate_run, extra_runs, read_done_episodes, trained_runs
+from actionbench.plugins.training.checkpoints import read_npz
 
 
 @pytest.fixture(scope="module")
@@ -68,9 +69,13 @@ def test_shipped_policies_are_found(pick):
     cfg, _ = pick
     runs, notes = trained_runs(cfg, "shipped", None)
     names = {r.action_space for r in runs}
-    assert {"joint_position_increment", "joint_velocity"} <= names
+    assert {"joint_position_increment", "joint_velocity", "ee_pose_increment", "ee_pose_velocity"} <= names
     for r in runs:
         assert r.checkpoint.exists() and r.checkpoint.stat().st_size < 2_000_000
+        # each file is the policy of the (task, action space) its name claims
+        _, meta = read_npz(r.checkpoint)
+        assert meta["kind"] == "policy"
+        assert (meta["source"]["task"], meta["source"]["action_space"]) == (r.checkpoint.parent.name, r.checkpoint.stem)
     total = sum(p.stat().st_size for p in Path(runs[0].checkpoint).parent.glob("*.npz"))
     assert total <= 10 * 2**20  # shipped weights stay under 10 MB
 

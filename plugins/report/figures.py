@@ -155,8 +155,9 @@ def curves_figure(panels: Sequence[Panel], *, suptitle: str, stamp_text: str, ou
             for r in usable:
                 y = r.metrics[panel.metric]
                 thick = r is best
+                # markers on the evaluations: a run with few of them is not read as a smooth curve
                 line, = ax.plot(r.steps, y, color=c, lw=2.0 if thick else 0.7, alpha=1.0 if thick else 0.35,
-                                zorder=3 if thick else 2)
+                                marker="o", ms=3.0 if thick else 1.5, zorder=3 if thick else 2)
                 if thick:
                     legend.setdefault(space, (line, panel.labels.get(space, space)))
         ax.set_title(panel.title, fontsize=8.5)
