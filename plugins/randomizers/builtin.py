@@ -37,9 +37,9 @@ fields (for tests and docs), keyed like :meth:`ranges`.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import AfterValidator, Field, model_validator
 
 from actionbench.core import Randomizer, RandomizerParams
 from actionbench.core.arrays import namespace
@@ -48,12 +48,19 @@ from actionbench.core.errors import ConfigError
 from . import geometry as G
 from . import pixel_ops as P
 
-Range = tuple[float, float]
-
-
-def _ordered(r: Range, what: str) -> None:
+def _ordered(r: tuple[float, float], what: str) -> None:
     if not r[0] <= r[1]:
         raise ValueError(f"{what}: low {r[0]} must be <= high {r[1]}")
+
+
+def _ordered_range(r: tuple[float, float]) -> tuple[float, float]:
+    if not r[0] <= r[1]:
+        raise ValueError(f"low {r[0]} must be <= high {r[1]}")
+    return r
+
+
+#: (low, high) of a uniform draw; checked where it is declared, so the error names the field.
+Range = Annotated[tuple[float, float], AfterValidator(_ordered_range)]
 
 
 def _scale(u, r: Range):
@@ -220,12 +227,6 @@ class AppearanceParams(RandomizerParams):
     robot_tint: float = Field(0.05, ge=0, le=0.5, description="Warm off-white tint U(0, v) per world: rgb = g (1, 1 - t/2, 1 - t).")
     robot_groups: tuple[int, ...] = Field((0, 1, 2), description="Geom groups that count as visible (the renderer's groups).")
 
-    @model_validator(mode="after")
-    def _ranges(self):
-        _ordered(self.box_red, "box_red")
-        _ordered(self.robot_grey, "robot_grey")
-        return self
-
 
 class Appearance(_ModelRandomizer):
     name = "appearance"
@@ -279,11 +280,6 @@ class ActuatorGainsParams(RandomizerParams):
     kind: Literal["actuator_gains"] = "actuator_gains"
     scale: Range = Field((0.9, 1.1), description="One scale U(lo, hi) per world on kp/kv of every actuator with a nonzero gain.")
 
-    @model_validator(mode="after")
-    def _range(self):
-        _ordered(self.scale, "scale")
-        return self
-
 
 class ActuatorGains(_ModelRandomizer):
     name = "actuator_gains"
@@ -333,12 +329,6 @@ class CuboidDynamicsParams(RandomizerParams):
     friction_scale: Range = Field((1.0, 2.0), description="Sliding friction x U(lo, hi).")
     mass_scale: Range = Field((1.0, 1.5), description="Mass and inertia x U(lo, hi) (one factor: a denser box).")
 
-    @model_validator(mode="after")
-    def _ranges(self):
-        _ordered(self.friction_scale, "friction_scale")
-        _ordered(self.mass_scale, "mass_scale")
-        return self
-
 
 class CuboidDynamics(_ModelRandomizer):
     name = "cuboid_dynamics"
@@ -382,11 +372,6 @@ class BaseAppearanceParams(RandomizerParams):
     grey: Range = Field((0.8, 1.0), description="Base colour grey U(lo, hi).")
     xy_offset: float = Field(0.02, ge=0, description="Base position offset U(-v, v) in x and y [m] (reference 0.02).")
 
-    @model_validator(mode="after")
-    def _range(self):
-        _ordered(self.grey, "grey")
-        return self
-
 
 class BaseAppearance(_ModelRandomizer):
     name = "base_appearance"
@@ -428,12 +413,6 @@ class ImageColorParams(RandomizerParams):
     brightness: Range = Field((0.75, 2.0), description="Multiplicative brightness U(lo, hi), then clip.")
     contrast: Range = Field((0.8, 1.2), description="Contrast factor U(lo, hi) around the per-channel image mean.")
     saturation: Range = Field((0.8, 1.2), description="Saturation factor U(lo, hi) around the per-pixel gray.")
-
-    @model_validator(mode="after")
-    def _ranges(self):
-        for f in ("brightness", "contrast", "saturation"):
-            _ordered(getattr(self, f), f)
-        return self
 
 
 class ImageColor(_ObservationRandomizer):
