@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Fresh machine -> installed package -> full test suite (CPU only, ~15 min on 2 cores).
+# Fresh machine -> installed package -> full test suite (CPU only, ~5 min on 2 cores with warm caches).
 #   bash scripts/test.sh
 # Creates .venv (reused when present), installs actionbench with its [dev] extra, the
 # system libraries for headless MuJoCo rendering (EGL/OSMesa, when run as root with apt),
