@@ -78,38 +78,30 @@ def bench_jax(kin, q, pos, rot, min_time):
         out = block(fn(*args))
         first_call = time.perf_counter() - start
         per_call, calls = time_calls(lambda: fn(*args), min_time, block)
-        ok = np.asarray(out[1])
-        fk_pos, _ = kin.forward_kinematics(np.asarray(out[0], dtype=np.float64))
-        rows.append(
-            {
-                "impl": label,
-                "dtype": str(out[0].dtype),
-                "seconds_per_call": per_call,
-                "calls": calls,
-                "first_call_seconds": first_call,
-                "solves_per_second": q.shape[0] / per_call,
-                "solved_fraction": float(ok.mean()),
-                "max_position_error_m": float(np.linalg.norm(fk_pos - pos, axis=-1)[ok].max()),
-            }
-        )
+        rows.append(result_row(kin, label, out, pos, per_call, calls, first_call))
     return rows, device
+
+
+def result_row(kin, label, out, pos, per_call, calls, first_call):
+    """One table row: speed, and accuracy of the solutions ``out = (q, ok)`` checked by FK."""
+    q_ik, ok = np.asarray(out[0]), np.asarray(out[1])
+    fk_pos, _ = kin.forward_kinematics(q_ik.astype(np.float64))
+    return {
+        "impl": label,
+        "dtype": str(q_ik.dtype),
+        "seconds_per_call": per_call,
+        "calls": calls,
+        "first_call_seconds": first_call,
+        "solves_per_second": pos.shape[0] / per_call,
+        "solved_fraction": float(ok.mean()),
+        "max_position_error_m": float(np.linalg.norm(fk_pos - pos, axis=-1)[ok].max()),
+    }
 
 
 def bench_numpy(kin, q, pos, rot, min_time):
     fn = lambda: kin.inverse_kinematics(pos, rot, q[:, 6], q)  # noqa: E731
     per_call, calls = time_calls(fn, min_time)
-    q_ik, ok = fn()
-    fk_pos, _ = kin.forward_kinematics(q_ik)
-    return {
-        "impl": "numpy",
-        "dtype": str(q_ik.dtype),
-        "seconds_per_call": per_call,
-        "calls": calls,
-        "first_call_seconds": None,
-        "solves_per_second": q.shape[0] / per_call,
-        "solved_fraction": float(ok.mean()),
-        "max_position_error_m": float(np.linalg.norm(fk_pos - pos, axis=-1)[ok].max()),
-    }
+    return result_row(kin, "numpy", fn(), pos, per_call, calls, None)
 
 
 def main(argv=None):
