@@ -48,19 +48,14 @@ from actionbench.core.errors import ConfigError
 from . import geometry as G
 from . import pixel_ops as P
 
-def _ordered(r: tuple[float, float], what: str) -> None:
+def _ordered(r: tuple[float, float], what: str = "") -> tuple[float, float]:
     if not r[0] <= r[1]:
-        raise ValueError(f"{what}: low {r[0]} must be <= high {r[1]}")
-
-
-def _ordered_range(r: tuple[float, float]) -> tuple[float, float]:
-    if not r[0] <= r[1]:
-        raise ValueError(f"low {r[0]} must be <= high {r[1]}")
+        raise ValueError(f"{what + ': ' if what else ''}low {r[0]} must be <= high {r[1]}")
     return r
 
 
 #: (low, high) of a uniform draw; checked where it is declared, so the error names the field.
-Range = Annotated[tuple[float, float], AfterValidator(_ordered_range)]
+Range = Annotated[tuple[float, float], AfterValidator(_ordered)]
 
 
 def _scale(u, r: Range):
