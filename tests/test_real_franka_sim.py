@@ -426,6 +426,7 @@ def test_joint_velocity_sequence(sim_io):
 def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
     _home(sim_io)
     driver = sim_io.driver
+    hold = driver.velocity_hold_s
     driver.velocity_hold_s = 2.0  # franky would hold the velocity for 2 s; only the watchdog can stop it sooner
     layer = SafetyLayer(sim_io, SafetyParams(watchdog_timeout_s=0.1), fk=forward_kinematics)
     try:
@@ -456,12 +457,12 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
         assert t_stop - t_last <= 0.1 + 0.03  # the watchdog fires on time
         # and the stop takes effect: a 0.3 rad/s joint decelerates in ~40 ms within the
         # FR3's limits; the rest is how long franky's (non-real-time here) control thread
-        # takes to switch motions on a loaded 2-core machine: 45-260 ms seen
+        # takes to switch motions on a loaded 2-core machine: 45-320 ms seen
         assert commanded_rest - (t_stop - t_last) <= 0.5
         assert measured_rest <= commanded_rest + 0.05
         assert np.all(np.abs(dq[t > commanded_rest + 0.1]) < 0.02)
     finally:
-        driver.velocity_hold_s = 0.05
+        driver.velocity_hold_s = hold
         layer.close(close_inner=False)  # keep the module's robot connected
         driver.stop(wait=True)
 
@@ -579,7 +580,6 @@ def test_motion_limit_report(franka_sim, capsys):
             print("  ", line.split("motion limit violated: ")[-1])
     if STRICT:
         assert not lines
-
 
 
 @pytest.mark.franka_sim

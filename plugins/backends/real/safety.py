@@ -37,7 +37,7 @@ from the host (at rest <= 100 ms after the last command on franka-sim; a positio
 is simply reached and held). On the host: a watchdog thread (no new arm command within
 ``watchdog_timeout_s`` -> ``stop()``, logged as an intervention) catches a stalled policy
 loop in every mode, impedance tracking included; its stop is a motion switch, which
-franky performs within 45-260 ms on a loaded non-real-time machine. Besides the filters:
+franky performs within 45-320 ms on a loaded non-real-time machine. Besides the filters:
 an abort key (a ``threading.Event`` or callable the
 operator loop sets; the arm is stopped at once from the watchdog thread and the next call
 raises :class:`OperatorAbort`), dry-run mode (everything runs and is checked and logged,
