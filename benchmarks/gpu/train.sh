@@ -7,6 +7,7 @@
 #   EXP=fig-pick-sim SPACES="joint_velocity joint_position_increment" STEPS=5000000 BUDGET_S=540 bash benchmarks/gpu/train.sh
 set -uo pipefail
 source /tmp/abenv
+source "$(dirname "$0")/pack.sh"
 EXP=${EXP:-fig-pick-sim}; STEPS=${STEPS:-5000000}; SEED=${SEED:-0}; BUDGET_S=${BUDGET_S:-540}
 SPACES=${SPACES:-"joint_velocity joint_position_increment ee_pose_increment ee_pose_velocity"}
 RES=${RES:-/tmp/results}; TAG=${TAG:-$EXP}
@@ -18,8 +19,7 @@ for a in $SPACES; do
   timeout $left actionbench train $EXP --action-space $a --seed $SEED --steps $STEPS --out $RES ${EXTRA_ARGS:-} 2>&1 \
     | grep -v -E "^Module |linesearch|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
   run=$RES/$EXP/train/$a/seed$SEED
-  python3 -c "from actionbench.plugins.training.checkpoints import export_policy; print('exported', export_policy('$run', '$run/policy.npz'))" 2>&1 | tail -1
+  export_run "$run"
   tail -n 3 $run/metrics.csv 2>/dev/null | cut -c1-200
 done
-mkdir -p ${OUT:-/tmp/out}
-(cd $RES && tar -czf ${OUT:-/tmp/out}/results-$TAG.tar.gz $(find . -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE)) && ls -la ${OUT:-/tmp/out}
+pack_results "$RES" "$TAG"

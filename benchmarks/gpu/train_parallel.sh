@@ -1,16 +1,18 @@
 #!/usr/bin/env bash
-# Train several runs at once on one GPU, each in its own process (at 1024 envs one PPO
-# process leaves the card partly idle: the env alone runs 3x faster at 4096 worlds), then
-# export each run's policy (float16) and pack the small files of the results tree into
-# $OUT/results-<tag>.tar.gz, as train.sh does. Each process is cut at BUDGET_S; a cut run
+# Train several runs at once on one GPU, each in its own process, then export each run's
+# policy (float16) and pack the small files of the results tree into
+# $OUT/results-<tag>.tar.gz, as train.sh does. Measured on an H200 (docs/gpu-runbook.md):
+# four processes trained at 7.3-7.5k env steps/s each, ~29k in all, no more than one
+# process alone; the card time-slices. Kept to rerun that measurement; use train.sh. Each process is cut at BUDGET_S; a cut run
 # resumes from its newest checkpoint when the same command runs again on the same machine.
 #   RUNS="fig-pick-sim:joint_velocity fig-pick-sim:ee_pose_increment" BUDGET_S=540 bash benchmarks/gpu/train_parallel.sh
 # STEPS (optional) overrides every run's num_timesteps (default: the experiment's, 15M pick, 20M push).
 set -uo pipefail
 source /tmp/abenv
+source "$(dirname "$0")/pack.sh"
 RUNS=${RUNS:?set RUNS to "experiment:action_space ..."}; SEED=${SEED:-0}; BUDGET_S=${BUDGET_S:-540}
 RES=${RES:-/tmp/results}; TAG=${TAG:-parallel}; LOGS=${LOGS:-/tmp/logs}
-mkdir -p "$LOGS" "${OUT:-/tmp/out}"
+mkdir -p "$LOGS"
 start=$(date +%s)
 pids=()
 for r in $RUNS; do
@@ -48,7 +50,6 @@ for r in $RUNS; do
   echo "=== $r: $( [ -f "$run/DONE" ] && echo done || echo 'not done (resumes on rerun)')"
   grep -E "Error|Traceback" "$LOGS/$exp-$a-seed$SEED.log" | tail -n 3
   tail -c 600 "$LOGS/$exp-$a-seed$SEED.log" | tr '\r' '\n' | grep -v '^\s*$' | tail -n 2
-  python3 -c "from actionbench.plugins.training.checkpoints import export_policy; print('exported', export_policy('$run', '$run/policy.npz'))" 2>&1 | tail -1
+  export_run "$run"
 done
-(cd "$RES" && tar -czf "${OUT:-/tmp/out}/results-$TAG.tar.gz" $(find . -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE)) \
-  && ls -la "${OUT:-/tmp/out}"
+pack_results "$RES" "$TAG"
