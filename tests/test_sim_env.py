@@ -120,7 +120,8 @@ def test_env_obs_reward_metrics(env):
     assert st.obs["_prop"].shape == (2, 24)
     for k in ("success", "floor_collision", "cube_collision", "jerk_per_step", "ik_failure", "pushed_distance"):
         assert st.metrics[k].shape == (2,) and np.all(np.isfinite(np.asarray(st.metrics[k])))
-    assert np.asarray(states[1].metrics["jerk_per_step"]).max() == 0.0 or True
+    assert np.asarray(states[1].metrics["jerk_per_step"]).max() == 0.0  # no jerk on an episode's first step
+    assert np.asarray(states[2].metrics["jerk_per_step"]).min() > 0.0
     assert np.all(np.asarray(st.reward) >= 0)  # max-improvement reward is never negative
 
 
@@ -213,3 +214,39 @@ def test_wrong_action_shape_names_the_action_space(env):
     st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), 2))
     with pytest.raises(ActionbenchError, match=r"action space 'joint_velocity'.*shape \(2, 7\), expected \(2, 8\)"):
         env.step(st, jnp.zeros((2, 7)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", ["fig-pick-sim", "fig-push-sim"])
+def test_auto_reset_start_pose_equals_full_forward(env_factory, experiment):
+    """The auto-reset's position-only start (kinematics, camera frame, known contacts)
+    gives the scene and the rendered image a full mjx.forward gives, on data left over
+    from another state (so a stale field would show), guided and free starts alike."""
+    import jax
+    import jax.numpy as jnp
+
+    env = env_factory(experiment, "joint_velocity", 2, True)
+    keys = jax.random.split(jax.random.PRNGKey(21), 2)
+    stale = env._step_jit(env._reset_jit(keys), jnp.full((2, env.action_size), 0.7)).pipeline_state
+    reset, q, _, pixel_u, _ = env._reset_fields(jax.random.split(jax.random.PRNGKey(22), 2))
+    if env.spec.task.has_gripper:  # one guided start (cuboid between the pads), one free
+        reset = reset._replace(guided=jnp.array([True, False]))
+        q, tcp = env._initial_qpos(reset)
+        reset = reset._replace(box_pos=jnp.where(reset.guided[:, None], tcp, reset.box_pos))
+    d0 = env._apply_reset(stale, reset, q)
+    full = jax.jit(env._forward)(d0)
+    fast = jax.jit(env._start_pose)(d0, reset.guided)
+    a, b = env._scene(full), env._scene(fast)
+    for name, x, y in zip(a._fields, a, b):
+        if name == "qacc":  # the start's qacc is never read (no jerk on a first step)
+            continue
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype == bool:
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        else:
+            np.testing.assert_allclose(x, y, atol=2e-5, err_msg=name)
+    if env.spec.task.has_gripper:
+        assert np.asarray(a.left_pad_box).tolist() == [True, False]  # the guided start is a grasp
+    img_full = np.asarray(jax.jit(env._pixels)(full, pixel_u)[1])
+    img_fast = np.asarray(jax.jit(env._pixels)(fast, pixel_u)[1])
+    np.testing.assert_allclose(img_fast, img_full, atol=1e-3)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from actionbench.core import ArmState, GripperState
@@ -68,6 +69,15 @@ class MJXEnv:
         _, rot = forward_kinematics(np.asarray(LOW_HOME, dtype=np.float64))
         self._home_rot = jnp.asarray(rot, dtype=jnp.float32)
         self.ids = spec.ids
+        self._cam_body = int(m.cam_bodyid[self.ids["camera"]])
+        self._fixed_camera = int(m.cam_mode[self.ids["camera"]]) == int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+        # contact-sensor row of a guided start (cuboid between both pads); see _start_pose
+        guided_sensors = np.zeros(m.nsensordata, np.float32)
+        sens = self.ids["sensors"]
+        for name in ("left_pad_box", "right_pad_box"):
+            guided_sensors[sens[name]] = 1.0
+        guided_sensors[sens["robot_box"]] = 2.0  # both pads lie in link0's subtree
+        self._guided_sensors = jnp.asarray(guided_sensors)
         self._reset_jit = jax.jit(self.reset)
         self._step_jit = jax.jit(self.step)
 
@@ -305,9 +315,42 @@ class MJXEnv:
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0).astype(jnp.float32)
         return state.replace(pipeline_state=d, obs=obs, reward=reward, done=done.astype(jnp.float32), metrics=metrics, info=info)
 
+    def _start_pose(self, d, guided):
+        """Position-level data of start states, without a full ``mjx.forward``.
+
+        Auto-reset runs every step on every world (then keeps only the finished ones), so
+        a whole forward pass (collision, constraints, solver) there cost about a tenth of
+        the step. A start state needs only what the observation and the next step read:
+        kinematics (bodies, geoms, sites: scene, BVH refit), the wrist camera's frame
+        (``mjx.kinematics`` leaves cameras to camlight, which MJX-Warp does not expose;
+        the camera is fixed to the hand, so its frame is the hand's times the model's
+        local pose, per world under camera-pose DR), and the contact sensors, whose
+        values at a start are known by construction: a guided start holds the cuboid
+        between both finger pads and touches nothing else, any other start touches
+        nothing. Velocities and accelerations are zero. The next ``mjx.step`` begins with
+        its own forward pass, so the physics is unchanged; ``test_sim_env`` checks this
+        against ``mjx.forward`` on drawn starts of both tasks.
+        """
+        from mujoco import mjx
+
+        if not self._fixed_camera:  # a tracking camera needs camlight: take the whole pass
+            return self._forward(d)
+        d = jax.vmap(mjx.kinematics, in_axes=(self.mx_axes, 0))(self.mx, d)
+        cam, body = self.ids["camera"], self._cam_body
+
+        def cam_frame(mx, dd):
+            xmat = dd.xmat[body]
+            return dd.xpos[body] + xmat @ mx.cam_pos[cam], xmat @ _quat_to_mat(mx.cam_quat[cam])
+
+        pos, mat = jax.vmap(cam_frame, in_axes=(self.mx_axes, 0))(self.mx, d)
+        g = guided.astype(d.sensordata.dtype)[:, None]
+        sensors = g * self._guided_sensors[None, :]
+        return d.replace(cam_xpos=d.cam_xpos.at[:, cam].set(pos), cam_xmat=d.cam_xmat.at[:, cam].set(mat.astype(d.cam_xmat.dtype)),
+                         sensordata=sensors)
+
     def _auto_reset(self, d, scene, info, done):
         reset, q, keys_next, pixel_u, noise_key = self._reset_fields(info["rng"])
-        d_new = self._forward(self._apply_reset(d, reset, q))
+        d_new = self._start_pose(self._apply_reset(d, reset, q), reset.guided)
         scene_new = self._scene(d_new)
         fresh = self._fresh_info(reset, q, scene_new, keys_next, pixel_u, noise_key, frame_rot(d_new.site_xmat, self.ids["tcp_site"], jnp))
         fresh["truncation"] = info["truncation"]
@@ -324,3 +367,13 @@ class MJXEnv:
         info = jax.tree_util.tree_map(pick, fresh, info)
         info["rng"] = jnp.where(done[:, None], keys_next, keep_rng) if keep_rng.ndim == 2 else keys_next
         return d, scene, info
+
+
+def _quat_to_mat(q):
+    """(3, 3) rotation of a unit quaternion (w, x, y, z), MuJoCo's convention."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
