@@ -267,6 +267,22 @@ def test_real_backend_push_selects_by_the_proxy_distance(tmp_path):
     assert any("proxy" in r["chosen"] for r in seeds if r["key"] == "joint_velocity")
 
 
+def test_training_runs_can_live_in_another_tree(tmp_path):
+    """`reproduce --checkpoints DIR --out OTHER`: the seeds table reads the final training
+    returns from DIR (training_root), not from the evaluation's tree."""
+    shutil.copytree(MINI / "table-real-push", tmp_path / "table-real-push")
+    cfg, _ = load_experiment("table-real-push")
+    alone = read_csv(build_report(cfg, tmp_path, tmp_path / "a")["table-real-push-seeds.csv"])
+    assert all(r["train_return"] in ("", "nan") for r in alone)
+    linked = read_csv(build_report(cfg, tmp_path, tmp_path / "b", training_root=MINI)["table-real-push-seeds.csv"])
+    assert all(r["train_return"] not in ("", "nan") for r in linked)
+    from actionbench.plugins.report.reproduce import final_return
+
+    r = next(r for r in linked if r["key"] == "joint_velocity")
+    run = MINI / "fig-push-sim" / "train" / "joint_velocity" / f"seed{r['seed']}"
+    assert float(r["train_return"]) == pytest.approx(final_return(run), abs=1e-6)
+
+
 def test_without_training_results_ties_go_to_the_lower_seed(tmp_path):
     shutil.copytree(MINI / "table-real-pick", tmp_path / "table-real-pick")
     cfg, path = load_experiment("table-real-pick")

@@ -260,6 +260,9 @@ class Report:
     sources: list[dict] = field(default_factory=list)
     printed: list[str] = field(default_factory=list)
     extra_manifest: dict = field(default_factory=dict)
+    #: where the training runs behind an evaluation live (default: results_root); the
+    #: final returns for the top-k check and the seeds table are read from there
+    training_root: Path | None = None
 
     @property
     def hash(self) -> str:
@@ -425,7 +428,7 @@ def load_evaluation(cfg, results_root: Path, rep: Report, backend: str | None = 
         final_ret: dict[int, float] = {}
         topk = None
         if key in spaces:
-            final_ret = training_final_returns(results_root, cfg.training, key, rep)
+            final_ret = training_final_returns(rep.training_root or results_root, cfg.training, key, rep)
             if final_ret:
                 topk = S.rank_desc(final_ret)[: cfg.evaluation.top_k_seeds]
                 evaluated = sorted(r.seed for r in runs)
@@ -1000,13 +1003,16 @@ def _write_manifest(rep: Report) -> Path:
     return rep.manifest_path
 
 
-def build_report(cfg, results_root, out_dir, *, cfg_path=None, backend: str | None = None) -> dict[str, Path]:
-    """Write the report of ``cfg`` from ``results_root`` into ``out_dir``.
+def build_report(cfg, results_root, out_dir, *, cfg_path=None, backend: str | None = None,
+                 training_root=None) -> dict[str, Path]:
+    """Write the report of ``cfg`` from ``results_root`` into ``out_dir``; an evaluation's
+    training runs are read from ``training_root`` when given (``reproduce --checkpoints DIR``).
 
     Returns {file name: path} of everything written, including ``manifest.json`` and
     ``index.md``. Raises ResultsError (naming the file) on missing or broken results.
     """
     rep = _new_report(cfg, results_root, out_dir, cfg_path)
+    rep.training_root = Path(training_root) if training_root is not None else None
     _dispatch(rep, backend)
     return _finish(rep)
 

@@ -215,7 +215,8 @@ def reproduce_command(experiment_id, backend_name, checkpoints, seeds, out, trai
                        f"run `actionbench reproduce {cfg.id} --train` (GPU recommended) or `actionbench sweep ...`", err=True)
     from .report import build_report
 
-    written = build_report(cfg, out, None, cfg_path=cfg_path)
+    training_root = Path(checkpoints) if cfg.kind == "evaluation" and checkpoints != "shipped" else None
+    written = build_report(cfg, out, None, cfg_path=cfg_path, training_root=training_root)
     index = written.get("index.md")
     click.echo(f"report for {cfg.id}: {len(written)} files, index {index}")
     for name, path in written.items():
