@@ -141,7 +141,9 @@ def main(argv=None):
         base = min(r["ms_per_step"] for r in per_space)
         for r in per_space:
             r["added_ms_vs_fastest"] = r["ms_per_step"] - base
-    payload = {"device": device_name(), "per_action_space": per_space, "experiment": args.experiment, "action_space": args.action_space, "steps": args.steps,
+    from actionbench.core.provenance import git_sha, package_versions
+
+    payload = {"device": device_name(), "git_sha": git_sha(), "packages": package_versions(), "per_action_space": per_space, "experiment": args.experiment, "action_space": args.action_space, "steps": args.steps,
                "rows": rows, "note": "env step = 10 physics substeps (sim_dt 0.004, ctrl_dt 0.04) + task + IK/action space + 64x64 render"}
     cols = ["worlds", "render", "env_steps_per_s", "raw_steps_per_s", "fraction_of_raw", "testspeed_physics_steps_per_s", "peak_gib"]
     print(f"\n# env throughput on {payload['device']}\n")

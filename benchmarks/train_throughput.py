@@ -22,7 +22,8 @@ Peak GPU memory: ``jax.devices()[0].memory_stats()["peak_bytes_in_use"]`` (XLA's
 allocator only) and, where ``nvidia-smi`` exists, the subprocess's whole GPU memory
 (XLA + MJX-Warp's own buffers). Results are merged by card into
 ``benchmarks/results/train_throughput-<card>.json`` (atomic write), so parts run in
-separate device calls on the same machine combine; the table printed at the end shows
+separate device calls on the same machine combine (``--merge A.json B.json`` combines
+files brought back from calls whose output folders started empty); the table printed at the end shows
 our steps/s beside Playground's and their ratio. Never asserts a speed.
 """
 
@@ -303,10 +304,19 @@ def main(argv=None) -> int:
     ap.add_argument("--part-timeout", type=float, default=None, help="one part (default: what the budget leaves)")
     ap.add_argument("--set", action="append", help="extra config override for ours (KEY=VALUE)")
     ap.add_argument("--no-save", action="store_true")
+    ap.add_argument("--merge", nargs="+", metavar="JSON", help="merge saved result files of one card (no runs)")
     ap.add_argument("--child", choices=["ours", "playground"], help=argparse.SUPPRESS)
     ap.add_argument("--envs", type=int, default=1024, help=argparse.SUPPRESS)
     ap.add_argument("--result-file", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.merge:
+        # parts measured in separate device calls (each call's $OUT starts empty)
+        results, meta = [], {}
+        for f in a.merge:
+            d = json.loads(Path(f).read_text())
+            results += list(d.get("parts", {}).values())
+            meta = meta or {k: d[k] for k in ("packages", "git_sha") if k in d}  # the device's, not this machine's
+        return report(results, a, meta)
     if a.child:
         (child_ours if a.child == "ours" else child_playground)(a)
         return 0
@@ -325,7 +335,11 @@ def main(argv=None) -> int:
             print(f"--- {part}: skipped, {left:.0f} s left of the budget")
             continue
         results.append(run_part(part, a, timeout))
+    return report(results, a)
 
+
+def report(results: list[dict], a, meta: dict | None = None) -> int:
+    """Merge part results by card (with an earlier file of the card), print the table, save."""
     from _common import RESULTS, save, slug, table
 
     card = next((r["card"] for r in results if r.get("card")), None)
@@ -367,7 +381,8 @@ def main(argv=None) -> int:
         from actionbench.core.provenance import git_sha, package_versions
 
         payload = {"device": card, "card": card, "parts": merged, "table": rows, "git_sha": git_sha(),
-                   "packages": package_versions(), "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+                   "packages": package_versions(), "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                   **(meta or {})}
         path = save(name, payload, out_dir)
         print(f"saved {path}")
     return 0

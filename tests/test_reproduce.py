@@ -65,8 +65,9 @@ def test_scripted_pick_resumes_without_redoing(tmp_path, pick):
     assert backend.asked == [[0, 1], [1]]
 
 
-def test_shipped_policies_are_found(pick):
-    cfg, _ = pick
+@pytest.mark.parametrize("experiment", ["table-real-pick", "table-real-push"])
+def test_shipped_policies_are_found(experiment):
+    cfg, _ = load_experiment(experiment)
     runs, notes = trained_runs(cfg, "shipped", None)
     names = {r.action_space for r in runs}
     assert {"joint_position_increment", "joint_velocity", "ee_pose_increment", "ee_pose_velocity"} <= names
@@ -76,8 +77,19 @@ def test_shipped_policies_are_found(pick):
         _, meta = read_npz(r.checkpoint)
         assert meta["kind"] == "policy"
         assert (meta["source"]["task"], meta["source"]["action_space"]) == (r.checkpoint.parent.name, r.checkpoint.stem)
-    total = sum(p.stat().st_size for p in Path(runs[0].checkpoint).parent.glob("*.npz"))
-    assert total <= 10 * 2**20  # shipped weights stay under 10 MB
+        assert meta["source"]["env_steps"] > 0  # from a trained checkpoint, not the initial parameters
+    shipped = Path(runs[0].checkpoint).parent.parent
+    total = sum(p.stat().st_size for p in shipped.glob("*/*.npz"))
+    assert total <= 10 * 2**20  # all shipped weights, both tasks, stay under 10 MB
+
+
+def test_shipped_push_policy_runs_a_protocol_trial_on_the_twin(tmp_path):
+    cfg, path = load_experiment("table-real-push")
+    run = next(r for r in trained_runs(cfg, "shipped", None)[0] if r.action_space == "joint_velocity")
+    folder = evaluate_run(cfg, path, run, backend_for(cfg, "twin"), tmp_path, start_poses(cfg)[:1])
+    (row,) = read_done_episodes(folder / "episodes.csv")
+    assert int(row["steps"]) > 0 and row["termination"] in ("timeout", "workspace", "out_of_bounds")
+    assert float(row["pushed_distance_m"]) >= 0.0 and float(row["jerk_mean"]) > 0.0
 
 
 def test_corrupted_episode_file_is_named(tmp_path, pick):

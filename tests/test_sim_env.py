@@ -149,6 +149,24 @@ def test_nan_actions_are_zeroed_and_counted(env):
 
 
 @pytest.mark.slow
+def test_diverged_physics_ends_the_episode_with_finite_metrics(env):
+    """A world whose state turns non-finite ends its episode (auto-reset to a finite start),
+    is counted, and leaves no NaN in the step's metrics (they feed batch means)."""
+    import jax
+    import jax.numpy as jnp
+
+    st = env._reset_jit(jax.random.split(jax.random.PRNGKey(8), 2))
+    d = st.pipeline_state
+    st = st.replace(pipeline_state=d.replace(qvel=d.qvel.at[0, 0].set(jnp.nan)))
+    st = env._step_jit(st, jnp.zeros((2, env.action_size)))
+    assert np.asarray(st.metrics["physics_diverged"]).tolist() == [1.0, 0.0]
+    assert np.asarray(st.done).tolist() == [1.0, 0.0]
+    for k, v in st.metrics.items():
+        assert np.all(np.isfinite(np.asarray(v))), k
+    assert np.all(np.isfinite(np.asarray(st.pipeline_state.qpos))) and int(st.info["steps"][0]) == 0
+
+
+@pytest.mark.slow
 def test_render_shows_red_cube_where_camera_geometry_says(env):
     import jax
 

@@ -34,6 +34,8 @@ export ACTIONBENCH_JAX_CACHE=/tmp/jaxcache
 export PYTHONUNBUFFERED=1
 export PATH=/tmp/absite/bin:\$PATH
 EOV
+# the tree travels without .git: a commit given to this call holds for the machine's later calls too
+[ -n "${ACTIONBENCH_GIT_SHA:-}" ] && echo "export ACTIONBENCH_GIT_SHA=$ACTIONBENCH_GIT_SHA" >> /tmp/abenv
 source /tmp/abenv
 python3 -c "import jax, mujoco, actionbench.core as c; print('jax', jax.__version__, jax.devices()); print('plugins', len(list(c.get_registry())))"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true

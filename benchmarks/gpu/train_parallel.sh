@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Train several runs at once on one GPU, each in its own process, then export each run's
 # policy (float16) and pack the small files of the results tree into
-# $OUT/results-<tag>.tar.gz, as train.sh does. Measured on an H200 (docs/gpu-runbook.md):
-# four processes trained at 7.3-7.5k env steps/s each, ~29k in all, no more than one
-# process alone; the card time-slices. Kept to rerun that measurement; use train.sh. Each process is cut at BUDGET_S; a cut run
+# $OUT/results-<tag>.tar.gz, as train.sh does. Measured (docs/gpu-runbook.md): four
+# processes give about what one process gives in all (H200: ~29k env steps/s; H100: ~37k
+# vs 36.8k alone); the card time-slices. Use it when several short runs must come back
+# from one call, train.sh for one long run. Each process is cut at BUDGET_S; a cut run
 # resumes from its newest checkpoint when the same command runs again on the same machine.
 #   RUNS="fig-pick-sim:joint_velocity fig-pick-sim:ee_pose_increment" BUDGET_S=540 bash benchmarks/gpu/train_parallel.sh
 # STEPS (optional) overrides every run's num_timesteps (default: the experiment's, 15M pick, 20M push).

@@ -238,7 +238,7 @@ class MJXEnv:
 
     def metric_names(self):
         base = ["success", "floor_collision", "cube_collision", "self_collision", "jerk_per_step", "ik_failure",
-                "nan_action", "pushed_distance", "pushed_distance_proxy", "grasped"]
+                "nan_action", "pushed_distance", "pushed_distance_proxy", "grasped", "physics_diverged"]
         return base + list(self.spec.task.metric_names)
 
     def _zero_metrics(self, n):
@@ -283,7 +283,8 @@ class MJXEnv:
         scene = self._scene(d)
         reward, task_info, task_metrics = spec.task.step(scene, info["task"], info["reset"])
         success = spec.task.success(scene, info["reset"])
-        failed = spec.task.failed(scene) | jnp.any(jnp.isnan(d.qpos), axis=-1)
+        unstable = jnp.logical_not(jnp.all(jnp.isfinite(d.qpos), axis=-1) & jnp.all(jnp.isfinite(d.qvel), axis=-1))
+        failed = spec.task.failed(scene) | unstable
         steps = info["steps"] + 1
         first = info["steps"] == 0
         jerk = M.jerk(scene.qacc, info["prev_qacc"], spec.cfg.robot.ctrl_dt, first)
@@ -302,6 +303,11 @@ class MJXEnv:
             "grasped": grasped.astype(jnp.float32),
             **{k: v.astype(jnp.float32) for k, v in task_metrics.items()},
         }
+        # A world whose physics diverged (non-finite state) ends its episode here; its
+        # metrics of this step are NaN and one such world would turn every batch mean of
+        # an evaluation into NaN. They count as 0 and the divergence is counted instead.
+        metrics = {k: jnp.where(unstable, 0.0, v) for k, v in metrics.items()}
+        metrics["physics_diverged"] = unstable.astype(jnp.float32)
         timeout = steps >= spec.episode_steps
         done = success | failed | timeout
         info.update(
