@@ -11,7 +11,7 @@ from actionbench.core.errors import ResultsError
 from actionbench.core.experiments import load_experiment
 from actionbench.core.results import EPISODE_COLUMNS, eval_dir
 from actionbench.plugins.backends.episode_loop import start_poses
-from actionbench.plugins.report.reproduce import PolicyRun, backend_for, evaluate_run, extra_runs, read_done_episodes, trained_runs
+from actionbench.plugins.report.reproduce import backend_for, evaluate_run, extra_runs, read_done_episodes, trained_runs
 from actionbench.plugins.training.checkpoints import read_npz
 
 
