@@ -1,0 +1,78 @@
+"""Per-world pushed distance of a shipped push policy in batched MJX (a diagnostic).
+
+    python benchmarks/pushed_distance_probe.py --action-space ee_pose_increment --worlds 8 --steps 100
+    python3 benchmarks/pushed_distance_probe.py --worlds 1024 --steps 200        # on the GPU
+
+Why it exists: the sim evaluations during the push training runs of 2026-12-13 (H100, 1024
+eval worlds) reported a mean pushed distance of 1.8-6.3 m per episode, while protocol trials
+of the same policies moved the cuboid 0.000 m on the twin and on the sim backend. This
+runs the policy deterministically from the training evaluation's kind of starts (random
+draws of the initial-state distribution, held-out DR worlds) and prints each world's summed
+planar cuboid displacement, its largest single step and its episode length, so the two
+can be compared world by world on CPU and GPU. Saves JSON under benchmarks/results/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from _common import device_name, save  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--action-space", default="ee_pose_increment")
+    ap.add_argument("--worlds", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0, help="training seed whose held-out eval worlds are used")
+    a = ap.parse_args(argv)
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.backends.env_spec import make_env_spec
+    from actionbench.plugins.backends.mjx_env import MJXEnv
+    from actionbench.plugins.randomizers.model_dr import dr_key
+    from actionbench.plugins.report.reproduce import make_policy, trained_runs
+
+    cfg, _ = load_experiment("fig-push-sim")
+    run = next(r for r in trained_runs(load_experiment("table-real-push")[0], "shipped", None)[0]
+               if r.action_space == a.action_space)
+    spec = make_env_spec(cfg, a.action_space)
+    policy = make_policy(run, spec)
+    n = a.worlds
+    env = MJXEnv(spec, n, render=True, dr_key=dr_key(a.seed + 1000003))  # the trainer's held-out eval worlds
+    st = env._reset_jit(jax.random.split(jax.random.PRNGKey(a.seed), n))
+    total, biggest, steps = np.zeros(n), np.zeros(n), np.zeros(n, int)
+    diverged = np.zeros(n)
+    active = np.ones(n, bool)
+    for _ in range(a.steps):
+        obs = {k: np.asarray(v) for k, v in st.obs.items()}
+        act = np.stack([policy.act({k: v[i] for k, v in obs.items()}, {}) for i in range(n)])
+        st = env._step_jit(st, jnp.asarray(act, jnp.float32))
+        step = np.where(active, np.asarray(st.metrics["pushed_distance"]), 0.0)
+        total += step
+        biggest = np.maximum(biggest, step)
+        diverged += np.where(active, np.asarray(st.metrics["physics_diverged"]), 0.0)
+        steps += active
+        active &= ~(np.asarray(st.done) > 0)
+    print(f"{a.action_space}: {n} worlds, {a.steps} steps on {device_name()}")
+    print(f"pushed distance per world (m): mean {total.mean():.4f}, median {np.median(total):.4f}, max {total.max():.4f}")
+    print(f"largest single step (m): max {biggest.max():.4f}; worlds with a step > 5 cm: {int((biggest > 0.05).sum())}")
+    print(f"episode length: mean {steps.mean():.1f}; diverged worlds: {int(diverged.sum())}")
+    path = save(f"pushed_distance_probe-{a.action_space}", {
+        "device": device_name(), "action_space": a.action_space, "worlds": n, "steps": a.steps, "policy": str(run.checkpoint),
+        "per_world_distance_m": total.tolist(), "per_world_largest_step_m": biggest.tolist(),
+        "per_world_steps": steps.tolist(), "diverged_worlds": int(diverged.sum())})
+    print("saved", path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
