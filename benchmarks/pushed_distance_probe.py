@@ -38,6 +38,7 @@ def main(argv=None) -> int:
     from actionbench.core.experiments import load_experiment
     from actionbench.plugins.backends.env_spec import make_env_spec
     from actionbench.plugins.backends.mjx_env import MJXEnv
+    from actionbench.plugins.backends.sim_eval import act_each
     from actionbench.plugins.randomizers.model_dr import dr_key
     from actionbench.plugins.report.reproduce import make_policy, trained_runs
 
@@ -53,8 +54,7 @@ def main(argv=None) -> int:
     diverged = np.zeros(n)
     active = np.ones(n, bool)
     for _ in range(a.steps):
-        obs = {k: np.asarray(v) for k, v in st.obs.items()}
-        act = np.stack([policy.act({k: v[i] for k, v in obs.items()}, {}) for i in range(n)])
+        act = act_each(policy, st.obs, n)
         st = env._step_jit(st, jnp.asarray(act, jnp.float32))
         step = np.where(active, np.asarray(st.metrics["pushed_distance"]), 0.0)
         total += step

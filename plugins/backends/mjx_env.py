@@ -339,6 +339,8 @@ class MJXEnv:
         """
         from mujoco import mjx
 
+        from actionbench.tasks.panda.kinematics import quat_to_matrix
+
         if not self._fixed_camera:  # a tracking camera needs camlight: take the whole pass
             return self._forward(d)
         d = jax.vmap(mjx.kinematics, in_axes=(self.mx_axes, 0))(self.mx, d)
@@ -346,7 +348,7 @@ class MJXEnv:
 
         def cam_frame(mx, dd):
             xmat = dd.xmat[body]
-            return dd.xpos[body] + xmat @ mx.cam_pos[cam], xmat @ _quat_to_mat(mx.cam_quat[cam])
+            return dd.xpos[body] + xmat @ mx.cam_pos[cam], xmat @ quat_to_matrix(mx.cam_quat[cam])
 
         pos, mat = jax.vmap(cam_frame, in_axes=(self.mx_axes, 0))(self.mx, d)
         g = guided.astype(d.sensordata.dtype)[:, None]
@@ -373,13 +375,3 @@ class MJXEnv:
         info = jax.tree_util.tree_map(pick, fresh, info)
         info["rng"] = jnp.where(done[:, None], keys_next, keep_rng) if keep_rng.ndim == 2 else keys_next
         return d, scene, info
-
-
-def _quat_to_mat(q):
-    """(3, 3) rotation of a unit quaternion (w, x, y, z), MuJoCo's convention."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])

@@ -15,6 +15,12 @@ import numpy as np
 from actionbench.core.errors import ActionbenchError
 
 
+def act_each(policy, obs: dict, n: int) -> np.ndarray:
+    """(n, A) actions of a single-observation policy on a batch of ``n`` worlds' obs."""
+    obs = {k: np.asarray(v) for k, v in obs.items()}
+    return np.stack([policy.act({k: v[i] for k, v in obs.items()}, {}) for i in range(n)])
+
+
 def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
     import jax
     import jax.numpy as jnp
@@ -37,8 +43,7 @@ def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
     jerk_max = np.zeros(n)
     termination = np.array(["timeout"] * n, dtype=object)
     for t in range(spec.episode_steps):
-        obs = {k: np.asarray(v) for k, v in st.obs.items()}
-        act = np.stack([policy.act({k: v[i] for k, v in obs.items()}, {}) for i in range(n)])
+        act = act_each(policy, st.obs, n)
         st = env._step_jit(st, jnp.asarray(act, jnp.float32))
         m = {k: np.asarray(v) for k, v in st.metrics.items()}
         done = np.asarray(st.done) > 0
