@@ -66,10 +66,18 @@ def main(argv=None) -> int:
     print(f"pushed distance per world (m): mean {total.mean():.4f}, median {np.median(total):.4f}, max {total.max():.4f}")
     print(f"largest single step (m): max {biggest.max():.4f}; worlds with a step > 5 cm: {int((biggest > 0.05).sum())}")
     print(f"episode length: mean {steps.mean():.1f}; diverged worlds: {int(diverged.sum())}")
+    for cut in (0.01, 0.1, 1.0):
+        print(f"worlds with > {cut:g} m: {int((total > cut).sum())}, holding {total[total > cut].sum() / max(total.sum(), 1e-12):.1%} of the total")
+    box = np.asarray(env._scene(st.pipeline_state).box_pos)
+    worst = np.argsort(-total)[:5]
+    print("largest worlds (index: distance m, largest step m, steps, cuboid position now):")
+    for i in worst:
+        print(f"  {i}: {total[i]:.4f}, {biggest[i]:.4f}, {steps[i]}, {np.round(box[i], 3).tolist()}")
     path = save(f"pushed_distance_probe-{a.action_space}", {
         "device": device_name(), "action_space": a.action_space, "worlds": n, "steps": a.steps, "policy": str(run.checkpoint),
         "per_world_distance_m": total.tolist(), "per_world_largest_step_m": biggest.tolist(),
-        "per_world_steps": steps.tolist(), "diverged_worlds": int(diverged.sum())})
+        "per_world_steps": steps.tolist(), "diverged_worlds": int(diverged.sum()),
+        "final_box_pos": box.tolist()})
     print("saved", path)
     return 0
 

@@ -3,6 +3,7 @@
     python benchmarks/train_throughput.py                      # ours:1024 ours:4096 playground:1024
     python benchmarks/train_throughput.py --parts ours:1024 playground:1024 --budget-s 560
     python benchmarks/train_throughput.py --tiny               # CPU check: 4 envs, a few steps
+    python benchmarks/train_throughput.py --parts ours:1024 ours:1024:bf16   # the paper's float32 CNN vs bfloat16
 
 Each part runs in its own subprocess (its own peak memory, its own time limit):
 
@@ -10,7 +11,8 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   paper's hyper-parameters (``fig-pick-sim``), N envs, batch_size 256 (512 at 4096 envs
   so that batch_size * num_minibatches is a multiple of N); ``--warmup-steps`` training
   steps (compile) then ``--train-steps`` timed ones; env steps/s = timed env steps /
-  timed wall time. No evaluation env is built.
+  timed wall time. No evaluation env is built. ``ours:N:bf16``: the same with
+  ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option).
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -41,6 +43,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 NAME = "train_throughput"
+# ours:N:<variant> parts: the paper's setting with one opt-in option changed
+VARIANTS = {"bf16": ["ppo.conv_dtype=bfloat16"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 
@@ -241,8 +245,14 @@ def _read(path: Path) -> dict:
 
 
 def run_part(part: str, a, timeout: float) -> dict:
-    kind, _, n = part.partition(":")
+    kind, _, rest = part.partition(":")
+    n, _, variant = rest.partition(":")
     n = int(n or 1024)
+    extra_set = []
+    if variant:
+        if kind != "ours" or variant not in VARIANTS:
+            raise SystemExit(f"part {part!r}: the third field is a variant of ours, one of {sorted(VARIANTS)}")
+        extra_set = VARIANTS[variant]
     fd, tmp = tempfile.mkstemp(prefix=f"{NAME}-", suffix=".jsonl")
     os.close(fd)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, "--envs", str(n), "--result-file", tmp,
@@ -251,7 +261,7 @@ def run_part(part: str, a, timeout: float) -> dict:
            "--playground-evals", str(a.playground_evals), "--playground-eval-envs", str(a.playground_eval_envs)]
     if a.tiny:
         cmd.append("--tiny")
-    for s in a.set or []:
+    for s in list(a.set or []) + extra_set:
         cmd += ["--set", s]
     env = dict(os.environ, XLA_PYTHON_CLIENT_PREALLOCATE="false", PYTHONUNBUFFERED="1")
     t = time.perf_counter()
@@ -281,7 +291,7 @@ def run_part(part: str, a, timeout: float) -> dict:
             res["log_tail"] = tail[-15:]
     finally:
         Path(tmp).unlink(missing_ok=True)
-    res.setdefault("part", part)
+    res["part"] = part  # the child names only its kind and size; the variant is ours to add
     res["measured"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     print(json.dumps({k: v for k, v in res.items() if k != "log_tail"}), flush=True)
     for line in res.get("log_tail", []):
@@ -364,18 +374,19 @@ def report(results: list[dict], a, meta: dict | None = None) -> int:
     for k, v in sorted(merged.items()):
         if not k.startswith("ours"):
             continue
-        n = int(k.split(":")[1])
+        f = k.split(":")
+        n = int(f[1])
         sps = v.get("env_steps_per_s")
-        rows.append({"envs": n, "ours env-steps/s": sps, "playground env-steps/s": pg.get(n, ""),
+        rows.append({"envs": n, "ours variant": f[2] if len(f) > 2 else "paper (float32)", "ours env-steps/s": sps, "playground env-steps/s": pg.get(n, ""),
                      "ratio ours/playground": (sps / pg[n]) if (sps and pg.get(n)) else "",
                      "peak XLA GiB": v.get("xla_peak_gib", ""), "process GPU MiB": v.get("process_gpu_mib", ""),
                      "status": v.get("status", v.get("kind"))})
     for k, v in sorted(merged.items()):
         if k.startswith("playground") and int(k.split(":")[1]) not in {r["envs"] for r in rows}:
-            rows.append({"envs": int(k.split(":")[1]), "ours env-steps/s": "", "playground env-steps/s": v.get("env_steps_per_s", ""),
+            rows.append({"envs": int(k.split(":")[1]), "ours variant": "", "ours env-steps/s": "", "playground env-steps/s": v.get("env_steps_per_s", ""),
                          "ratio ours/playground": "", "peak XLA GiB": v.get("xla_peak_gib", ""),
                          "process GPU MiB": v.get("process_gpu_mib", ""), "status": v.get("status", v.get("kind"))})
-    cols = ["envs", "ours env-steps/s", "playground env-steps/s", "ratio ours/playground", "peak XLA GiB", "process GPU MiB", "status"]
+    cols = ["envs", "ours variant", "ours env-steps/s", "playground env-steps/s", "ratio ours/playground", "peak XLA GiB", "process GPU MiB", "status"]
     print(f"\n{card}\n" + table(rows, cols))
     if not a.no_save:
         from actionbench.core.provenance import git_sha, package_versions

@@ -84,6 +84,12 @@ class PPOConfig(Section):
     eval_episode_steps: int = Field(200, gt=0, description="Horizon of the deterministic evaluations (reference: 200).")
     checkpoint_every: int = Field(1, ge=1, description="Write a checkpoint every N evaluations.")
     num_devices: int = Field(1, ge=1, description="Local devices for data-parallel training (1 = single device).")
+    conv_dtype: Literal["float32", "bfloat16"] = Field(
+        "float32",
+        description="Compute dtype of the CNN encoders' convolutions. float32 is the paper's setting; "
+        "bfloat16 (mixed precision: parameters, gradients and optimizer state stay float32) is an "
+        "opt-in speed option, see docs/deviations.md.",
+    )
 
     @model_validator(mode="after")
     def _divisible(self):

@@ -194,6 +194,41 @@ def test_ppo_learns_toy_task():
     assert last > first + 1.0, (first, last)
 
 
+def test_bfloat16_convolutions_train_in_mixed_precision():
+    """``ppo.conv_dtype=bfloat16``: the convolutions run in bf16, everything the optimizer
+    sees stays float32, the networks still learn the toy task, and an exported network
+    description rebuilds the same bf16 network (policies keep their setting on CPU)."""
+    from actionbench.plugins.training.ppo import PPOTrainer, make_networks
+
+    n = 16
+    cfg = toy_ppo_cfg(num_envs=n, num_eval_envs=n, batch_size=n, num_minibatches=4, unroll_length=8,
+                      num_updates_per_batch=4, num_evals=5, num_timesteps=n * 8 * 4 * 4 * 4, entropy_cost=1e-3,
+                      learning_rate=1e-3, reward_scaling=1.0, augment_pixels=False, conv_dtype="bfloat16")
+    trainer = PPOTrainer(ToyEnv(n, size=8), ToyEnv(n, size=8), cfg)
+    assert trainer.netcfg["conv_dtype"] == "bfloat16"
+    state = trainer.init(seed=0)
+    obs = ToyEnv(n, size=8).reset(jax.random.split(jax.random.PRNGKey(1), n)).obs
+    apply = trainer.ppo_network.policy_network.apply
+    jaxpr = str(jax.make_jaxpr(apply)(state.core.normalizer_params, state.core.params.policy, obs))
+    convs = [ln for ln in jaxpr.splitlines() if "conv_general_dilated" in ln]
+    assert len(convs) == 3 and all("bf16[" in ln for ln in convs), convs
+    f32 = make_networks({**trainer.netcfg, "conv_dtype": "float32"}).policy_network.apply
+    a = apply(state.core.normalizer_params, state.core.params.policy, obs)
+    b = f32(state.core.normalizer_params, state.core.params.policy, obs)
+    assert a.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=0.05)
+    first = trainer.evaluate(state)["eval/episode_reward"]
+    while int(state.epoch) < trainer.num_epochs:
+        state, m = trainer.run_epoch(state)
+        assert np.isfinite(m["training/total_loss"])
+    assert {str(x.dtype) for x in jax.tree_util.tree_leaves(state.core.params)} == {"float32"}
+    assert {str(x.dtype) for x in jax.tree_util.tree_leaves(state.core.optimizer_state) if jnp.issubdtype(x.dtype, jnp.floating)} == {"float32"}
+    last = trainer.evaluate(state)["eval/episode_reward"]
+    assert last > first + 1.0, (first, last)
+    with pytest.raises(ValueError, match="conv_dtype"):
+        make_networks({**trainer.netcfg, "conv_dtype": "float16"})
+
+
 MULTI_DEVICE_SCRIPT = r"""
 import os, sys, json
 sys.path.insert(0, os.path.dirname(sys.argv[1]))
@@ -355,6 +390,13 @@ def test_export_and_inference(reference_run, tmp_path):
 
     pol = CheckpointPolicy(CheckpointParams(path=str(out)), task=None, action_space=None)
     np.testing.assert_array_equal(pol.act(obs, {}), a16)
+    # a batch of observations in one call gives each observation's own action
+    obs2 = {k: rng.uniform(0, 1, size=v).astype(np.float32) for k, v in obs_size.items()}
+    both = pol.act_batch({k: np.stack([obs[k], obs2[k]]) for k in obs})
+    assert both.shape == (2, trainer.action_size)
+    np.testing.assert_allclose(both, np.stack([a16, fn(obs2)]), atol=1e-5)
+    with pytest.raises(ValueError, match="expects"):
+        fn.batch(obs)  # unbatched
 
 
 @pytest.mark.slow

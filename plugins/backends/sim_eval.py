@@ -16,7 +16,10 @@ from actionbench.core.errors import ActionbenchError
 
 
 def act_each(policy, obs: dict, n: int) -> np.ndarray:
-    """(n, A) actions of a single-observation policy on a batch of ``n`` worlds' obs."""
+    """(n, A) actions of a policy on a batch of ``n`` worlds' obs: one batched call when the
+    policy has ``act_batch`` (trained checkpoints), else ``act`` world by world."""
+    if hasattr(policy, "act_batch"):
+        return np.asarray(policy.act_batch(obs), np.float32)
     obs = {k: np.asarray(v) for k, v in obs.items()}
     return np.stack([policy.act({k: v[i] for k, v in obs.items()}, {}) for i in range(n)])
 

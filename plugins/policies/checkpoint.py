@@ -33,3 +33,7 @@ class CheckpointPolicy(Policy):
 
     def act(self, obs, privileged):
         return self._fn(obs)
+
+    def act_batch(self, obs):
+        """(N, A) actions for N observations at once (one jitted call; the sim backend)."""
+        return self._fn.batch(obs)

@@ -318,6 +318,23 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
         state["key"], k = jax.random.split(state["key"])
         return np.asarray(act(batch, k)[0], dtype=np.float32)
 
+    def batch(obs: dict) -> np.ndarray:
+        """(N, A) actions for a batch of N observations (same keys, leading N axis)."""
+        arrays = {}
+        for k, shape in shapes.items():
+            if k not in obs:
+                raise ValueError(f"observation lacks {k!r} (has {sorted(obs)})")
+            v = jnp.asarray(obs[k])
+            if v.dtype == jnp.uint8:
+                v = v.astype(jnp.float32) / 255.0
+            v = v.astype(jnp.float32)
+            if tuple(v.shape[1:]) != shape:
+                raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}, the policy expects (N, *{shape})")
+            arrays[k] = v
+        state["key"], k = jax.random.split(state["key"])
+        return np.asarray(act(arrays, k), dtype=np.float32)
+
+    fn.batch = batch  # type: ignore[attr-defined]
     fn.meta = meta  # type: ignore[attr-defined]
     fn.source = src  # type: ignore[attr-defined]
     return fn

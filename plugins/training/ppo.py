@@ -155,6 +155,7 @@ def network_config(observation_size: Mapping[str, tuple], action_size: int, ppo_
         "policy_obs_key": PROP_KEY,
         "value_obs_key": PROP_KEY,
         "normalize_observations": bool(ppo_cfg.normalize_observations),
+        "conv_dtype": str(getattr(ppo_cfg, "conv_dtype", "float32")),
     }
 
 
@@ -163,7 +164,7 @@ def make_networks(netcfg: Mapping[str, Any]):
 
     normalize = running_statistics.normalize if netcfg.get("normalize_observations", True) else (lambda x, y: x)
     act = {"relu": linen.relu, "swish": linen.swish, "tanh": linen.tanh}[netcfg.get("activation", "relu")]
-    return networks_vision.make_ppo_networks_vision(
+    nets = networks_vision.make_ppo_networks_vision(
         observation_size={k: tuple(v) for k, v in netcfg["observation_size"].items()},
         action_size=int(netcfg["action_size"]),
         preprocess_observations_fn=normalize,
@@ -174,6 +175,36 @@ def make_networks(netcfg: Mapping[str, Any]):
         policy_obs_key=netcfg.get("policy_obs_key", PROP_KEY),
         value_obs_key=netcfg.get("value_obs_key", PROP_KEY),
     )
+    dtype = netcfg.get("conv_dtype", "float32")
+    if dtype == "float32":
+        return nets
+    if dtype != "bfloat16":
+        raise ValueError(f"network conv_dtype must be 'float32' or 'bfloat16', got {dtype!r}")
+    return nets.replace(policy_network=_bf16_convs(nets.policy_network),
+                        value_network=_bf16_convs(nets.value_network))
+
+
+def _bf16_convs(net):
+    """Mixed precision for brax's vision network without forking it: the pixels and the
+    CNN kernels/biases enter ``apply`` as bfloat16, so XLA runs the three convolutions
+    (the bulk of the FLOPs) on bf16 tensor cores; the parameters, their gradients and the
+    optimizer state stay float32 (the casts are differentiable), the per-image
+    LayerNorm reduces in float32 (flax), and the MLP heads run in float32 because the
+    CNN features are concatenated with the float32 proprioception."""
+    import dataclasses
+
+    bf16 = jnp.bfloat16
+
+    def cast_cnn(path, leaf):
+        in_cnn = any(getattr(p, "key", None) is not None and str(p.key).startswith("CNN_") for p in path)
+        return leaf.astype(bf16) if in_cnn and jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
+
+    def apply(processor_params, params, obs):
+        params = jax.tree_util.tree_map_with_path(cast_cnn, params)
+        obs = {k: (v.astype(bf16) if k.startswith("pixels/") else v) for k, v in obs.items()}
+        return net.apply(processor_params, params, obs).astype(jnp.float32)
+
+    return dataclasses.replace(net, apply=apply)
 
 
 def normalizer_template(observation_size: Mapping[str, tuple]):
@@ -329,8 +360,16 @@ class PPOTrainer:
         return (optimizer_state, params, key), metrics
 
     def _training_step(self, core: TrainingState, env_state, key):
-        c = self.cfg
         key_sgd, key_generate_unroll, new_key = jax.random.split(key, 3)
+        env_state, data, rollout = self._rollout(core, env_state, key_generate_unroll)
+        new_core, loss_metrics = self._learn(core, data, key_sgd)
+        return new_core, env_state, new_key, {"loss": loss_metrics, "rollout": rollout}
+
+    def _rollout(self, core: TrainingState, env_state, key):
+        """The acting half of a training step: ``unrolls_per_step`` unrolls of every env
+        with the current policy; returns the env state, the transitions (leading dims
+        ``batch_size * num_minibatches [/ devices], unroll_length``) and rollout sums."""
+        c = self.cfg
         policy = self.make_policy((core.normalizer_params, core.params.policy, core.params.value))
 
         def f(carry, unused_t):
@@ -342,8 +381,7 @@ class PPOTrainer:
             )
             return (next_state, next_key), data
 
-        (env_state, _), data = jax.lax.scan(f, (env_state, key_generate_unroll), (), length=self.unrolls_per_step)
-        # leading dims (batch_size * num_minibatches [/ devices], unroll_length)
+        (env_state, _), data = jax.lax.scan(f, (env_state, key), (), length=self.unrolls_per_step)
         data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
         data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
 
@@ -360,13 +398,17 @@ class PPOTrainer:
             "policy_extras": data.extras["policy_extras"],
             "state_extras": {"truncation": data.extras["state_extras"]["truncation"]},
         })
+        return env_state, data, rollout
 
+    def _learn(self, core: TrainingState, data, key):
+        """The learning half: normalizer update, then ``num_updates_per_batch`` SGD passes."""
+        c = self.cfg
         normalizer_params = running_statistics.update(
             core.normalizer_params, _remove_pixels(data.observation), pmap_axis_name=self.axis
         )
         (optimizer_state, params, _), loss_metrics = jax.lax.scan(
             functools.partial(self._sgd_step, data=data, normalizer_params=normalizer_params),
-            (core.optimizer_state, core.params, key_sgd),
+            (core.optimizer_state, core.params, key),
             (),
             length=c.num_updates_per_batch,
         )
@@ -377,7 +419,7 @@ class PPOTrainer:
             normalizer_params=normalizer_params,
             env_steps=core.env_steps + self.env_step_per_training_step,
         )
-        return new_core, env_state, new_key, {"loss": loss_metrics, "rollout": rollout}
+        return new_core, loss_metrics
 
     # -- epochs -----------------------------------------------------------------------
     def reset_envs(self, key_envs):

@@ -1,0 +1,117 @@
+"""Where one PPO training step spends its time: acting (env + policy) vs learning (SGD).
+
+    python benchmarks/ppo_step_breakdown.py                         # 1024 envs, float32 and bfloat16 CNNs
+    python benchmarks/ppo_step_breakdown.py --tiny                  # CPU check: 4 envs, tiny batch
+
+For each CNN compute dtype (``ppo.conv_dtype``) a trainer on PandaPickCuboid with the
+paper's hyper-parameters (``fig-pick-sim``, dx) is built on one shared env and three jitted
+functions are timed, each ``--steps`` times after ``--warmup`` untimed calls:
+
+- ``step``: the whole training step (``PPOTrainer._train_step``, what ``train`` runs);
+- ``rollout``: its acting half (``_rollout``: ``batch_size * num_minibatches / num_envs``
+  unrolls of ``unroll_length`` env steps with policy inference);
+- ``learn``: its learning half (``_learn``: normalizer update and ``num_updates_per_batch``
+  SGD passes over ``num_minibatches`` minibatches, pixel shifts included) on one fixed
+  batch of transitions from ``rollout``.
+
+Printed as a table (ms per training step, env steps/s of the whole step) and saved as
+``benchmarks/results/ppo_step_breakdown-<card>.json``. Never asserts a speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+
+def _time(fn, n: int, warmup: int) -> tuple[float, float]:
+    """(compile+warmup seconds, mean seconds per call over n timed calls)."""
+    import jax
+
+    t = time.perf_counter()
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(n):
+        jax.block_until_ready(fn())
+    return first, (time.perf_counter() - t) / max(n, 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--envs", type=int, default=1024)
+    ap.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"])
+    ap.add_argument("--experiment", default="fig-pick-sim")
+    ap.add_argument("--action-space", default="ee_pose_increment")
+    ap.add_argument("--steps", type=int, default=10, help="timed calls of each function")
+    ap.add_argument("--warmup", type=int, default=2, help="untimed calls first (the first compiles)")
+    ap.add_argument("--tiny", action="store_true", help="CPU check: 4 envs, tiny batch, 1 timed call")
+    ap.add_argument("--no-save", action="store_true")
+    a = ap.parse_args(argv)
+
+    from actionbench.plugins.training.run import card_name, configure_jax
+
+    configure_jax()
+    import jax
+
+    from _common import save, table
+    from actionbench.core.experiments import load_experiment
+    from actionbench.core.provenance import git_sha, package_versions
+    from actionbench.plugins.backends.env_spec import make_env_spec
+    from actionbench.plugins.backends.mjx_env import MJXEnv
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    n = 4 if a.tiny else a.envs
+    ov = [f"ppo.num_envs={n}", f"ppo.num_eval_envs={n}", "ppo.num_evals=2"]
+    if a.tiny:
+        ov += ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]
+        a.steps, a.warmup = 1, 1
+    elif (256 * 8) % n:
+        ov += ["ppo.batch_size=512"]
+    cfg, _ = load_experiment(a.experiment, ov)
+    env = MJXEnv(make_env_spec(cfg, a.action_space), n)
+    card = card_name()
+    rows, raw = [], {}
+    for dtype in a.dtypes:
+        cfg_d, _ = load_experiment(a.experiment, ov + [f"ppo.conv_dtype={dtype}"])
+        tr = PPOTrainer(env, None, cfg_d.ppo)
+        per_step = tr.env_step_per_training_step
+        state = tr.init(0)
+        core, key = state.core, state.local_key
+        env_state = tr.reset_envs(state.key_envs)
+        rollout = jax.jit(tr._rollout)
+        learn = jax.jit(tr._learn)
+        step = jax.jit(tr._training_step)
+        _, data, _ = rollout(core, env_state, key)
+        c_roll, t_roll = _time(lambda: rollout(core, env_state, key)[1].reward, a.steps, a.warmup)
+        c_learn, t_learn = _time(lambda: learn(core, data, key)[0].params, a.steps, a.warmup)
+        c_step, t_step = _time(lambda: step(core, env_state, key)[0].params, a.steps, a.warmup)
+        raw[dtype] = {"rollout_s": t_roll, "learn_s": t_learn, "step_s": t_step,
+                      "compile_rollout_s": c_roll, "compile_learn_s": c_learn, "compile_step_s": c_step,
+                      "env_steps_per_training_step": per_step, "env_steps_per_s": per_step / t_step}
+        rows.append({"conv dtype": dtype, "step ms": 1e3 * t_step, "rollout ms": 1e3 * t_roll, "learn ms": 1e3 * t_learn,
+                     "learn share": t_learn / (t_roll + t_learn), "env steps/s": per_step / t_step})
+        print(f"{dtype}: step {1e3 * t_step:.1f} ms, rollout {1e3 * t_roll:.1f} ms, learn {1e3 * t_learn:.1f} ms", flush=True)
+    if "float32" in raw and "bfloat16" in raw:
+        for r in rows:
+            r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["conv dtype"]]["step_s"]
+    cols = ["conv dtype", "step ms", "rollout ms", "learn ms", "learn share", "env steps/s", "speed-up vs float32"]
+    print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
+    if not a.no_save:
+        payload = {"device": card, "num_envs": n, "experiment": a.experiment, "action_space": a.action_space,
+                   "timed_calls": a.steps, "warmup_calls": a.warmup, "results": raw, "table": rows,
+                   "jax": jax.__version__, "git_sha": git_sha(), "packages": package_versions(),
+                   "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        name = "ppo_step_breakdown" + ("-tiny" if a.tiny else "")
+        print(f"saved {save(name, payload)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
