@@ -3,13 +3,14 @@
     python benchmarks/pushed_distance_probe.py --action-space ee_pose_increment --worlds 8 --steps 100
     python3 benchmarks/pushed_distance_probe.py --worlds 1024 --steps 200        # on the GPU
 
-Why it exists: the sim evaluations during the push training runs of 2026-12-13 (H100, 1024
-eval worlds) reported a mean pushed distance of 1.8-6.3 m per episode, while protocol trials
-of the same policies moved the cuboid 0.000 m on the twin and on the sim backend. This
-runs the policy deterministically from the training evaluation's kind of starts (random
-draws of the initial-state distribution, held-out DR worlds) and prints each world's summed
-planar cuboid displacement, its largest single step and its episode length, so the two
-can be compared world by world on CPU and GPU. Saves JSON under benchmarks/results/.
+Why it exists: it prints what the training evaluation sums over an episode
+(``eval/episode_pushed_distance``), world by world: each world's summed planar cuboid
+displacement, its largest single step, its episode length and where the cuboid is now, from
+the training evaluation's kind of starts (random draws of the initial-state distribution,
+held-out DR worlds) with the policy run deterministically. It was written when the push
+records' means (2e-11 to 7e-5 m per episode, read at first as metres because they were cut
+to eight characters) looked at odds with protocol trials (0.000 m); they agree.
+Saves JSON under benchmarks/results/.
 """
 
 from __future__ import annotations

@@ -406,6 +406,11 @@ class PPOTrainer:
         normalizer_params = running_statistics.update(
             core.normalizer_params, _remove_pixels(data.observation), pmap_axis_name=self.axis
         )
+        # brax's loss reads next_observation only at the last step of each unroll (the
+        # bootstrap value); keeping just that step spares the SGD passes shuffling and
+        # shifting a second copy of every image. The result is the same: the pixel shift
+        # is one offset per sequence, drawn from the same key.
+        data = data._replace(next_observation=jax.tree_util.tree_map(lambda x: x[:, -1:], data.next_observation))
         (optimizer_state, params, _), loss_metrics = jax.lax.scan(
             functools.partial(self._sgd_step, data=data, normalizer_params=normalizer_params),
             (core.optimizer_state, core.params, key),
