@@ -7,7 +7,7 @@ For each CNN compute dtype (``ppo.conv_dtype``) a trainer on PandaPickCuboid wit
 paper's hyper-parameters (``fig-pick-sim``, dx) is built on one shared env and three jitted
 functions are timed, each ``--steps`` times after ``--warmup`` untimed calls:
 
-- ``step``: the whole training step (``PPOTrainer._train_step``, what ``train`` runs);
+- ``learn`` first (see below), then ``step``: the whole training step (``PPOTrainer._train_step``, what ``train`` runs);
 - ``rollout``: its acting half (``_rollout``: ``batch_size * num_minibatches / num_envs``
   unrolls of ``unroll_length`` env steps with policy inference);
 - ``learn``: its learning half (``_learn``: normalizer update and ``num_updates_per_batch``
@@ -15,7 +15,8 @@ functions are timed, each ``--steps`` times after ``--warmup`` untimed calls:
   batch of transitions from ``rollout``.
 
 Printed as a table (ms per training step, env steps/s of the whole step) and saved as
-``benchmarks/results/ppo_step_breakdown-<card>.json``. Never asserts a speed.
+``benchmarks/results/ppo_step_breakdown-<card>.json`` after every measurement (a run cut
+short keeps what it measured; ``complete`` says whether all were). Never asserts a speed.
 """
 
 from __future__ import annotations
@@ -77,39 +78,53 @@ def main(argv=None) -> int:
     cfg, _ = load_experiment(a.experiment, ov)
     env = MJXEnv(make_env_spec(cfg, a.action_space), n)
     card = card_name()
-    rows, raw = [], {}
+    raw = {d: {} for d in a.dtypes}
+    trainers = {}
     for dtype in a.dtypes:
         cfg_d, _ = load_experiment(a.experiment, ov + [f"ppo.conv_dtype={dtype}"])
-        tr = PPOTrainer(env, None, cfg_d.ppo)
-        per_step = tr.env_step_per_training_step
-        state = tr.init(0)
-        core, key = state.core, state.local_key
-        env_state = tr.reset_envs(state.key_envs)
-        rollout = jax.jit(tr._rollout)
-        learn = jax.jit(tr._learn)
-        step = jax.jit(tr._training_step)
-        _, data, _ = rollout(core, env_state, key)
-        c_roll, t_roll = _time(lambda: rollout(core, env_state, key)[1].reward, a.steps, a.warmup)
-        c_learn, t_learn = _time(lambda: learn(core, data, key)[0].params, a.steps, a.warmup)
-        c_step, t_step = _time(lambda: step(core, env_state, key)[0].params, a.steps, a.warmup)
-        raw[dtype] = {"rollout_s": t_roll, "learn_s": t_learn, "step_s": t_step,
-                      "compile_rollout_s": c_roll, "compile_learn_s": c_learn, "compile_step_s": c_step,
-                      "env_steps_per_training_step": per_step, "env_steps_per_s": per_step / t_step}
-        rows.append({"conv dtype": dtype, "step ms": 1e3 * t_step, "rollout ms": 1e3 * t_roll, "learn ms": 1e3 * t_learn,
-                     "learn share": t_learn / (t_roll + t_learn), "env steps/s": per_step / t_step})
-        print(f"{dtype}: step {1e3 * t_step:.1f} ms, rollout {1e3 * t_roll:.1f} ms, learn {1e3 * t_learn:.1f} ms", flush=True)
+        trainers[dtype] = PPOTrainer(env, None, cfg_d.ppo)
+    first = trainers[a.dtypes[0]]
+    per_step = first.env_step_per_training_step
+    state = first.init(0)
+    core, key = state.core, state.local_key
+    env_state = first.reset_envs(state.key_envs)
+    _, data, _ = jax.jit(first._rollout)(core, env_state, key)  # one batch of transitions for every `learn`
+
+    def save_now(final: bool = False):
+        if a.no_save:
+            return
+        payload = {"device": card, "num_envs": n, "experiment": a.experiment, "action_space": a.action_space,
+                   "env_steps_per_training_step": per_step, "timed_calls": a.steps, "warmup_calls": a.warmup,
+                   "results": raw, "complete": final, "jax": jax.__version__, "git_sha": git_sha(),
+                   "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        save("ppo_step_breakdown" + ("-tiny" if a.tiny else ""), payload)
+
+    # the learning half first (where the dtype matters most), then the whole step, then acting:
+    # a run cut short still has the comparison that counts (saved after every measurement)
+    phases = [("learn", lambda tr: jax.jit(tr._learn), lambda f: f(core, data, key)[0].params),
+              ("step", lambda tr: jax.jit(tr._training_step), lambda f: f(core, env_state, key)[0].params),
+              ("rollout", lambda tr: jax.jit(tr._rollout), lambda f: f(core, env_state, key)[1].reward)]
+    for phase, build, call in phases:
+        for dtype in a.dtypes:
+            fn = build(trainers[dtype])
+            comp, t = _time(lambda: call(fn), a.steps, a.warmup)
+            raw[dtype][f"{phase}_s"] = t
+            raw[dtype][f"compile_{phase}_s"] = comp
+            print(f"{dtype}: {phase} {1e3 * t:.1f} ms per training step ({comp:.1f} s to compile and warm up)", flush=True)
+            save_now()
+    rows = []
+    for dtype in a.dtypes:
+        r = raw[dtype]
+        r["env_steps_per_s"] = per_step / r["step_s"]
+        rows.append({"conv dtype": dtype, "step ms": 1e3 * r["step_s"], "rollout ms": 1e3 * r["rollout_s"],
+                     "learn ms": 1e3 * r["learn_s"], "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
+                     "env steps/s": r["env_steps_per_s"]})
     if "float32" in raw and "bfloat16" in raw:
         for r in rows:
             r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["conv dtype"]]["step_s"]
     cols = ["conv dtype", "step ms", "rollout ms", "learn ms", "learn share", "env steps/s", "speed-up vs float32"]
     print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
-    if not a.no_save:
-        payload = {"device": card, "num_envs": n, "experiment": a.experiment, "action_space": a.action_space,
-                   "timed_calls": a.steps, "warmup_calls": a.warmup, "results": raw, "table": rows,
-                   "jax": jax.__version__, "git_sha": git_sha(), "packages": package_versions(),
-                   "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-        name = "ppo_step_breakdown" + ("-tiny" if a.tiny else "")
-        print(f"saved {save(name, payload)}")
+    save_now(final=True)
     return 0
 
 
