@@ -60,6 +60,9 @@ def card_name() -> str:
     return str(getattr(d, "device_kind", d.platform))
 
 
+_LATER_PPO_FIELDS = {"conv_dtype": "float32"}
+
+
 def training_hash(cfg, action_space: str) -> str:
     """Hash of what a run's training depends on: task, robot, randomizers, ppo and this
     action space's params (not the seed list, the title or the evaluation section, so a
@@ -69,9 +72,15 @@ def training_hash(cfg, action_space: str) -> str:
 
     from actionbench.plugins.backends.env_spec import find_action_space_params
 
+    ppo = cfg.ppo.model_dump(mode="json")
+    # fields added after runs existed enter the hash only when set away from their default,
+    # so runs started before them still resume (and keep their hash)
+    for name, default in _LATER_PPO_FIELDS.items():
+        if ppo.get(name) == default:
+            ppo.pop(name)
     blob = {
         "task": cfg.task.model_dump(mode="json"), "robot": cfg.robot.model_dump(mode="json"),
-        "randomizers": [r.model_dump(mode="json") for r in cfg.randomizers], "ppo": cfg.ppo.model_dump(mode="json"),
+        "randomizers": [r.model_dump(mode="json") for r in cfg.randomizers], "ppo": ppo,
         "action_space": find_action_space_params(cfg, action_space).model_dump(mode="json"),
     }
     return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
