@@ -381,9 +381,27 @@ def _field_type(tp, name):
 # -- identity ------------------------------------------------------------------------
 
 
+#: fields added after configs (and their results) existed, with their defaults: at the
+#: default they are left out of every hash, so a config's hash, and the results and runs
+#: recorded under it, survive an actionbench upgrade that adds a field
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32"}
+
+
+def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
+    """``cfg.model_dump(mode="json")`` without the :data:`LATER_FIELDS` that hold their default."""
+    data = cfg.model_dump(mode="json")
+    for path, default in LATER_FIELDS.items():
+        node = data
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and node.get(path[-1], object()) == default:
+            node.pop(path[-1])
+    return data
+
+
 def config_hash(cfg: BaseModel) -> str:
     """Stable content hash of a resolved config (12 hex chars of sha256 of canonical JSON)."""
-    blob = json.dumps(cfg.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+    blob = json.dumps(hashable_dump(cfg), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 

@@ -357,12 +357,12 @@ def test_resume_refuses_other_settings(reference_run, tmp_path):
     assert training_hash(same, ACTION_SPACE) == training_hash(other_seeds, ACTION_SPACE)
 
 
-def test_training_hash_is_stable_across_added_fields():
+def test_hashes_are_stable_across_added_fields():
     """A run recorded before ``ppo.conv_dtype`` existed keeps its training hash (so it would
-    resume); setting the new field away from its default changes the hash."""
+    resume) and its config hash; setting the new field away from its default changes both."""
     import json
 
-    from actionbench.core.config import validate_dict
+    from actionbench.core.config import config_hash, validate_dict
     from actionbench.plugins.training.run import training_hash
 
     root = Path(__file__).resolve().parents[1] / "docs" / "runs" / "2026-12-13" / "fig-push-sim" / "train" / "joint_velocity" / "seed0"
@@ -370,8 +370,10 @@ def test_training_hash_is_stable_across_added_fields():
     assert "conv_dtype" not in m["config"]["ppo"]  # recorded before the field existed
     cfg = validate_dict(m["config"], str(root / "manifest.json"))
     assert training_hash(cfg, m["action_space"]) == m["training_hash"]
+    assert config_hash(cfg) == m["config_hash"]
     bf16 = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "conv_dtype": "bfloat16"}}, "bf16")
     assert training_hash(bf16, m["action_space"]) != m["training_hash"]
+    assert config_hash(bf16) != m["config_hash"]
 
 
 @pytest.mark.slow

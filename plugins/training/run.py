@@ -60,9 +60,6 @@ def card_name() -> str:
     return str(getattr(d, "device_kind", d.platform))
 
 
-_LATER_PPO_FIELDS = {"conv_dtype": "float32"}
-
-
 def training_hash(cfg, action_space: str) -> str:
     """Hash of what a run's training depends on: task, robot, randomizers, ppo and this
     action space's params (not the seed list, the title or the evaluation section, so a
@@ -70,17 +67,14 @@ def training_hash(cfg, action_space: str) -> str:
     import hashlib
     import json
 
+    from actionbench.core.config import hashable_dump
     from actionbench.plugins.backends.env_spec import find_action_space_params
 
-    ppo = cfg.ppo.model_dump(mode="json")
-    # fields added after runs existed enter the hash only when set away from their default,
-    # so runs started before them still resume (and keep their hash)
-    for name, default in _LATER_PPO_FIELDS.items():
-        if ppo.get(name) == default:
-            ppo.pop(name)
+    # fields added after runs existed enter the hash only when set away from their default
+    # (core.config.LATER_FIELDS), so runs started before them keep their hash and resume
+    full = hashable_dump(cfg)
     blob = {
-        "task": cfg.task.model_dump(mode="json"), "robot": cfg.robot.model_dump(mode="json"),
-        "randomizers": [r.model_dump(mode="json") for r in cfg.randomizers], "ppo": ppo,
+        "task": full["task"], "robot": full["robot"], "randomizers": full["randomizers"], "ppo": full["ppo"],
         "action_space": find_action_space_params(cfg, action_space).model_dump(mode="json"),
     }
     return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
