@@ -5,14 +5,15 @@
 
 For each CNN compute dtype (``ppo.conv_dtype``) a trainer on PandaPickCuboid with the
 paper's hyper-parameters (``fig-pick-sim``, dx) is built on one shared env and three jitted
-functions are timed, each ``--steps`` times after ``--warmup`` untimed calls:
+functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in this order
+(the comparison that counts first, so a call cut short still has it):
 
-- ``learn`` first (see below), then ``step``: the whole training step (``PPOTrainer._train_step``, what ``train`` runs);
+- ``learn``: the learning half of a training step (``_learn``: normalizer update and
+  ``num_updates_per_batch`` SGD passes over ``num_minibatches`` minibatches, pixel shifts
+  included) on one fixed batch of transitions from ``rollout``;
+- ``step``: the whole training step (``PPOTrainer._training_step``, what ``train`` runs);
 - ``rollout``: its acting half (``_rollout``: ``batch_size * num_minibatches / num_envs``
-  unrolls of ``unroll_length`` env steps with policy inference);
-- ``learn``: its learning half (``_learn``: normalizer update and ``num_updates_per_batch``
-  SGD passes over ``num_minibatches`` minibatches, pixel shifts included) on one fixed
-  batch of transitions from ``rollout``.
+  unrolls of ``unroll_length`` env steps with policy inference).
 
 Printed as a table (ms per training step, env steps/s of the whole step) and saved as
 ``benchmarks/results/ppo_step_breakdown-<card>.json`` after every measurement (a run cut

@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     from actionbench.plugins.backends.sim_eval import act_each
     from actionbench.plugins.randomizers.model_dr import dr_key
     from actionbench.plugins.report.reproduce import make_policy, trained_runs
+    from actionbench.plugins.training.run import EVAL_DR_OFFSET
 
     cfg, _ = load_experiment("fig-push-sim")
     run = next(r for r in trained_runs(load_experiment("table-real-push")[0], "shipped", None)[0]
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
     spec = make_env_spec(cfg, a.action_space)
     policy = make_policy(run, spec)
     n = a.worlds
-    env = MJXEnv(spec, n, render=True, dr_key=dr_key(a.seed + 1000003))  # the trainer's held-out eval worlds
+    env = MJXEnv(spec, n, render=True, dr_key=dr_key(a.seed + EVAL_DR_OFFSET))  # the trainer's held-out eval worlds
     st = env._reset_jit(jax.random.split(jax.random.PRNGKey(a.seed), n))
     total, biggest, steps = np.zeros(n), np.zeros(n), np.zeros(n, int)
     diverged = np.zeros(n)

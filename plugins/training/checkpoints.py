@@ -303,23 +303,8 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
     shapes = {k: tuple(v) for k, v in netcfg["observation_size"].items()}
     state = {"key": jax.random.PRNGKey(seed)}
 
-    def fn(obs: dict) -> np.ndarray:
-        batch = {}
-        for k, shape in shapes.items():
-            if k not in obs:
-                raise ValueError(f"observation lacks {k!r} (has {sorted(obs)})")
-            v = np.asarray(obs[k])
-            if v.dtype == np.uint8:
-                v = v.astype(np.float32) / 255.0
-            v = v.astype(np.float32)
-            if v.shape != shape:
-                raise ValueError(f"observation {k!r} has shape {v.shape}, the policy expects {shape}")
-            batch[k] = v[None]
-        state["key"], k = jax.random.split(state["key"])
-        return np.asarray(act(batch, k)[0], dtype=np.float32)
-
-    def batch(obs: dict) -> np.ndarray:
-        """(N, A) actions for a batch of N observations (same keys, leading N axis)."""
+    def run(obs: dict, batched: bool):
+        """Actions for one observation (``batched=False``) or N (a leading N axis)."""
         arrays = {}
         for k, shape in shapes.items():
             if k not in obs:
@@ -328,11 +313,19 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
             if v.dtype == jnp.uint8:
                 v = v.astype(jnp.float32) / 255.0
             v = v.astype(jnp.float32)
-            if tuple(v.shape[1:]) != shape:
-                raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}, the policy expects (N, *{shape})")
-            arrays[k] = v
-        state["key"], k = jax.random.split(state["key"])
-        return np.asarray(act(arrays, k), dtype=np.float32)
+            if (tuple(v.shape[1:]) if batched else tuple(v.shape)) != shape:
+                want = f"(N, *{shape})" if batched else f"{shape}"
+                raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}, the policy expects {want}")
+            arrays[k] = v if batched else v[None]
+        state["key"], key = jax.random.split(state["key"])
+        return act(arrays, key)
+
+    def fn(obs: dict) -> np.ndarray:
+        return np.asarray(run(obs, False)[0], dtype=np.float32)
+
+    def batch(obs: dict) -> np.ndarray:
+        """(N, A) actions for a batch of N observations (same keys, leading N axis)."""
+        return np.asarray(run(obs, True), dtype=np.float32)
 
     fn.batch = batch  # type: ignore[attr-defined]
     fn.meta = meta  # type: ignore[attr-defined]
