@@ -13,7 +13,14 @@ functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in
   included) on one fixed batch of transitions from ``rollout``;
 - ``step``: the whole training step (``PPOTrainer._training_step``, what ``train`` runs);
 - ``rollout``: its acting half (``_rollout``: ``batch_size * num_minibatches / num_envs``
-  unrolls of ``unroll_length`` env steps with policy inference).
+  unrolls of ``unroll_length`` env steps with policy inference);
+- ``policy``: the policy alone, the same number of calls on the batch of ``num_envs``
+  observations (stochastic sampling, as in the rollout; each call's input depends on the
+  last call's output so XLA cannot hoist it out of the loop).
+
+Once, independent of the dtype, after those: ``env``: the env alone, the same number of
+``env.step`` calls with a zero action, nothing stored. ``rollout - env - policy`` is what the
+rollout adds on top (storing transitions, the unroll's bookkeeping), printed as ``other``.
 
 Printed as a table (ms per training step, env steps/s of the whole step) and saved as
 ``benchmarks/results/ppo_step_breakdown-<card>.json`` after every measurement (a run cut
@@ -80,6 +87,7 @@ def main(argv=None) -> int:
     env = MJXEnv(make_env_spec(cfg, a.action_space), n)
     card = card_name()
     raw = {d: {} for d in a.dtypes}
+    shared = {}  # dtype-independent measurements (the env alone)
     trainers = {}
     for dtype in a.dtypes:
         cfg_d, _ = load_experiment(a.experiment, ov + [f"ppo.conv_dtype={dtype}"])
@@ -96,15 +104,52 @@ def main(argv=None) -> int:
             return
         payload = {"device": card, "num_envs": n, "experiment": a.experiment, "action_space": a.action_space,
                    "env_steps_per_training_step": per_step, "timed_calls": a.steps, "warmup_calls": a.warmup,
-                   "results": raw, "complete": final, "jax": jax.__version__, "git_sha": git_sha(),
+                   "results": raw, "env": shared, "complete": final, "jax": jax.__version__, "git_sha": git_sha(),
                    "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         save("ppo_step_breakdown" + ("-tiny" if a.tiny else ""), payload)
+
+    calls = first.unrolls_per_step * cfg.ppo.unroll_length  # env steps (and policy calls) per env per training step
+
+    def policy_only(tr):
+        import jax.numpy as jnp
+
+        @jax.jit
+        def f(core, obs, key):
+            policy = tr.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+
+            def body(carry, _):
+                o, k = carry
+                k, k_act = jax.random.split(k)
+                act, _ = policy(o, k_act)
+                # the next input depends on this output: no loop-invariant hoisting
+                o = jax.tree_util.tree_map(lambda x: x + (1e-6 * jnp.mean(act)).astype(x.dtype), o)
+                return (o, k), jnp.sum(act)
+
+            return jax.lax.scan(body, (obs, key), (), length=calls)[1]
+
+        return f
+
+    def env_only():
+        import jax.numpy as jnp
+
+        @jax.jit
+        def f(state):
+            zero = jnp.zeros((n, env.action_size), jnp.float32)
+
+            def body(st, _):
+                st = first.env.step(st, zero)  # the trainer's env (metrics wrapper included), its state
+                return st, jnp.sum(st.reward)
+
+            return jax.lax.scan(body, state, (), length=calls)[1]
+
+        return f
 
     # the learning half first (where the dtype matters most), then the whole step, then acting:
     # a run cut short still has the comparison that counts (saved after every measurement)
     phases = [("learn", lambda tr: jax.jit(tr._learn), lambda f: f(core, data, key)[0].params),
               ("step", lambda tr: jax.jit(tr._training_step), lambda f: f(core, env_state, key)[0].params),
-              ("rollout", lambda tr: jax.jit(tr._rollout), lambda f: f(core, env_state, key)[1].reward)]
+              ("rollout", lambda tr: jax.jit(tr._rollout), lambda f: f(core, env_state, key)[1].reward),
+              ("policy", policy_only, lambda f: f(core, env_state.obs, key))]
     for phase, build, call in phases:
         for dtype in a.dtypes:
             fn = build(trainers[dtype])
@@ -113,17 +158,25 @@ def main(argv=None) -> int:
             raw[dtype][f"compile_{phase}_s"] = comp
             print(f"{dtype}: {phase} {1e3 * t:.1f} ms per training step ({comp:.1f} s to compile and warm up)", flush=True)
             save_now()
+    fn = env_only()
+    comp, env_s = _time(lambda: fn(env_state), a.steps, a.warmup)
+    shared["env_s"], shared["compile_env_s"] = env_s, comp
+    print(f"env alone: {1e3 * env_s:.1f} ms per training step ({calls} steps of {n} envs; {comp:.1f} s to compile)", flush=True)
+    save_now()
     rows = []
     for dtype in a.dtypes:
         r = raw[dtype]
         r["env_steps_per_s"] = per_step / r["step_s"]
         rows.append({"conv dtype": dtype, "step ms": 1e3 * r["step_s"], "rollout ms": 1e3 * r["rollout_s"],
+                     "env ms": 1e3 * shared["env_s"], "policy ms": 1e3 * r["policy_s"],
+                     "other ms": 1e3 * (r["rollout_s"] - shared["env_s"] - r["policy_s"]),
                      "learn ms": 1e3 * r["learn_s"], "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
                      "env steps/s": r["env_steps_per_s"]})
     if "float32" in raw and "bfloat16" in raw:
         for r in rows:
             r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["conv dtype"]]["step_s"]
-    cols = ["conv dtype", "step ms", "rollout ms", "learn ms", "learn share", "env steps/s", "speed-up vs float32"]
+    cols = ["conv dtype", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "learn ms", "learn share",
+            "env steps/s", "speed-up vs float32"]
     print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
     save_now(final=True)
     return 0
