@@ -1,7 +1,9 @@
 """Sweeps (local and Ray engines), retries, reruns, merging results trees.
 
 The run function is a cheap stand-in (tests/_sweep_helpers.py) that writes a realistic
-run folder; the Ray tests start their own local cluster with 2 CPUs and no GPU.
+run folder, so retries, crashes, reruns and merges are checked exactly and fast; one test
+runs the real training (MJX env, brax PPO, tiny config) as a Ray task. The Ray tests start
+their own local cluster with 2 CPUs and no GPU.
 """
 
 from __future__ import annotations
@@ -215,18 +217,23 @@ def test_merged_tree_is_reported(tmp_path):
 @pytest.fixture(scope="module")
 def ray_cluster():
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'actionbench[ray]')")
-    old = os.environ.get("PYTHONPATH")
-    # the workers import the run functions of _sweep_helpers by name
-    os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE)] + ([old] if old else []))
+    from conftest import CACHE
+
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "ACTIONBENCH_JAX_CACHE")}
+    # the workers import the run functions of _sweep_helpers by name, and real training runs
+    # there use the test session's persistent compilation cache
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE)] + ([saved["PYTHONPATH"]] if saved["PYTHONPATH"] else []))
+    os.environ["ACTIONBENCH_JAX_CACHE"] = str(CACHE)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ray
     finally:
         ray.shutdown()
-        if old is None:
-            os.environ.pop("PYTHONPATH", None)
-        else:
-            os.environ["PYTHONPATH"] = old
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 @pytest.mark.timeout(120)
@@ -264,3 +271,32 @@ def test_ray_sweep_retries_rerun_and_merge(ray_cluster, tmp_path):
     for a in SPACES:
         for seed in (0, 1):
             check_run_folder(tmp_path / "merged", a, seed)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_ray_sweep_runs_real_training(ray_cluster, tmp_path):
+    """The Ray engine with the default run function (the real ``run_training``: MJX env,
+    brax PPO) on a tiny config: the run trains in a Ray worker, its folder comes back
+    complete (metrics, manifest, policy, DONE) and ``actionbench report`` reads it."""
+    from test_training import NUM_ENVS, STEPS, TINY  # the smoke run's config: its compiles are cached
+
+    ov = [f"ppo.num_envs={NUM_ENVS}", f"ppo.num_eval_envs={NUM_ENVS}", f"ppo.num_timesteps={STEPS}", *TINY, "seeds=[0]"]
+    out, wout = tmp_path / "driver", tmp_path / "worker"
+    s = S.sweep(EXP, engine="ray", out=out, worker_out=wout, retries=0, overrides=ov,
+                action_spaces=["joint_velocity"], echo=None)
+    assert not s.failed, [r.error for r in s.failed]
+    assert status(summary_of(out)) == {f"{EXP}/joint_velocity/seed0": ("done", 1)}
+    folder = train_dir(out, EXP, "joint_velocity", 0)
+    assert is_done(folder) and (folder / "policy.npz").is_file()
+    with open(folder / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(r["step"])) for r in rows] == [0, 80, 160, 240]
+    assert all(float(r["eval/episode_length"]) == 10 for r in rows)
+    m = json.loads((folder / "manifest.json").read_text())
+    assert m["status"] == "done" and m["env_steps"] == STEPS and m["action_space"] == "joint_velocity"
+    assert summary_of(out)["engine"] == "ray"
+
+    res = CliRunner().invoke(main, ["report", EXP, "--results", str(out), "--partial", "--out", str(tmp_path / "rep")])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "rep" / f"{EXP}-curves.png").is_file()
