@@ -1,0 +1,220 @@
+"""What the learn half's vision encoders cost, and what an exact rewrite of them would save.
+
+    python benchmarks/encoder_variants.py              # GPU: one minibatch (2,560 images), 1,024-image policy pass
+    python benchmarks/encoder_variants.py --tiny       # CPU check: 10 images, equivalence checked, 1 timed call
+
+``ppo_step_breakdown.py`` says the learn half (64 SGD steps) takes ~290 ms per training step
+on an H100, ~4.6 ms per SGD step, far above what the FLOPs of two NatureCNNs on a
+2,560-image minibatch need. This benchmark times the pieces of one SGD step in isolation,
+on the networks PPO trains (``plugins/training/ppo.py::make_networks``, paper sizes) and a
+batch of random observations, each ``--steps`` times after ``--warmup`` calls:
+
+- ``grad``: value and gradient of ``sum(policy) + sum(value)`` over both encoders and heads
+  (the network share of an SGD step; no PPO loss, no optimizer);
+- ``policy``: the policy forward pass alone on ``--policy-batch`` observations (one rollout
+  step's inference);
+- ``augment``: the pixel shift of one minibatch (``ppo.random_translate_pixels``).
+
+for these variants of the same networks and parameters:
+
+- ``float32``: brax's vision networks as they are (the paper's setting);
+- ``bfloat16``: ``ppo.conv_dtype=bfloat16`` (bf16 convolutions, float32 parameters);
+- ``s2d-float32`` / ``s2d-bfloat16``: the first convolution (8x8, stride 4, SAME, 3 input
+  channels: a shape tensor cores handle badly) computed as an equivalent 2x2 stride-1
+  convolution on the space-to-depth rearranged image (4x4 blocks, 48 channels), through
+  ``flax.linen.intercept_methods``, so brax's modules and parameters stay untouched.
+  Exact up to the order of the sums: the outputs are compared with the unmodified
+  networks on every run (``max |diff|`` column) and the run fails above 1e-3.
+
+Prints a table (ms per call, speed-up vs float32) and saves
+``benchmarks/results/encoder_variants-<card>.json`` after every measurement. Never asserts
+a speed; it informs whether a variant is worth wiring into the trainer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16")
+
+
+def space_to_depth_conv(x, kernel, bias, stride: int):
+    """``SAME`` convolution with a ``(k, k, C, O)`` kernel and stride ``s`` (``k % s == 0``),
+    computed as a ``(k/s, k/s, s*s*C, O)`` stride-1 ``VALID`` convolution on the input
+    rearranged into ``s x s`` blocks. Output ``[i, j] = sum_{u,v,c} xpad[s*i+u, s*j+v, c] K[u, v, c]``
+    with ``u = s*a + p``: block ``(i+a, j+b)``, offset ``(p, q)`` inside it."""
+    import jax
+    import jax.numpy as jnp
+
+    k, s = kernel.shape[0], stride
+    assert kernel.shape[1] == k and k % s == 0, (kernel.shape, s)
+    h, w, c = x.shape[-3:]
+    out_h, out_w = -(-h // s), -(-w // s)
+    lo_h = max((out_h - 1) * s + k - h, 0) // 2  # XLA's SAME: the smaller half before
+    lo_w = max((out_w - 1) * s + k - w, 0) // 2
+    nb_h, nb_w = out_h + k // s - 1, out_w + k // s - 1  # blocks the output reads
+    lead = x.shape[:-3]
+    x = x.reshape((-1, h, w, c))
+    x = jnp.pad(x, ((0, 0), (lo_h, nb_h * s - h - lo_h), (lo_w, nb_w * s - w - lo_w), (0, 0)))
+    n = x.shape[0]
+    x = x.reshape(n, nb_h, s, nb_w, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, nb_h, nb_w, s * s * c)
+    kb = k // s
+    kern = kernel.reshape(kb, s, kb, s, c, -1).transpose(0, 2, 1, 3, 4, 5).reshape(kb, kb, s * s * c, -1)
+    y = jax.lax.conv_general_dilated(x, kern.astype(x.dtype), (1, 1), "VALID",
+                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
+    if bias is not None:
+        y = y + bias.astype(y.dtype)
+    return y.reshape(lead + y.shape[1:])
+
+
+def _s2d_net(net):
+    """``net`` with every strided SAME ``linen.Conv`` whose kernel divides by its stride
+    (NatureCNN's first layer) computed by :func:`space_to_depth_conv`."""
+    import dataclasses
+
+    from flax import linen
+
+    def interceptor(next_fun, args, kwargs, context):
+        m = context.module
+        if (isinstance(m, linen.Conv) and context.method_name == "__call__" and m.padding == "SAME"
+                and isinstance(m.strides, (tuple, list)) and len(set(m.strides)) == 1 and m.strides[0] > 1
+                and len(set(m.kernel_size)) == 1 and m.kernel_size[0] % m.strides[0] == 0 and m.feature_group_count == 1):
+            kernel = m.get_variable("params", "kernel")
+            bias = m.get_variable("params", "bias") if m.use_bias else None
+            return space_to_depth_conv(args[0], kernel, bias, m.strides[0])
+        return next_fun(*args, **kwargs)
+
+    def apply(*a, **kw):
+        with linen.intercept_methods(interceptor):
+            return net.apply(*a, **kw)
+
+    return dataclasses.replace(net, apply=apply)
+
+
+def _time(fn, n: int, warmup: int) -> tuple[float, float]:
+    import jax
+
+    t = time.perf_counter()
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(n):
+        jax.block_until_ready(fn())
+    return first, (time.perf_counter() - t) / max(n, 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--batch", type=int, default=2560, help="images per SGD minibatch (256 envs x unroll 10)")
+    ap.add_argument("--policy-batch", type=int, default=1024, help="observations per rollout inference call")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--experiment", default="fig-pick-sim")
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--tiny", action="store_true", help="CPU check: 10 images, 1 timed call")
+    ap.add_argument("--no-save", action="store_true")
+    a = ap.parse_args(argv)
+    if a.tiny:
+        a.batch, a.policy_batch, a.steps, a.warmup = 10, 8, 1, 1
+
+    from actionbench.plugins.training.run import card_name, configure_jax
+
+    configure_jax()
+    import jax
+    import jax.numpy as jnp
+
+    from _common import save, table
+    from actionbench.core.experiments import load_experiment
+    from actionbench.core.provenance import git_sha, package_versions
+    from actionbench.plugins.backends.mjx_env import PIXELS_KEY
+    from actionbench.plugins.training import ppo as P
+
+    cfg, _ = load_experiment(a.experiment)
+    card = card_name()
+    obs_size = {PIXELS_KEY: (64, 64, 3), P.PROP_KEY: (24,)}
+    key = jax.random.PRNGKey(0)
+    k_img, k_prop, k_init, k_aug, k_pol = jax.random.split(key, 5)
+
+    def batch(n):
+        return {PIXELS_KEY: jax.random.uniform(k_img, (n, 64, 64, 3)),
+                P.PROP_KEY: jax.random.normal(k_prop, (n, 24))}
+
+    obs, obs_pol = batch(a.batch), batch(a.policy_batch)
+    base = P.make_networks(P.network_config(obs_size, 8, cfg.ppo))
+    normalizer = P.normalizer_template(obs_size)
+    params = (base.policy_network.init(k_init), base.value_network.init(k_init))
+
+    def nets(variant):
+        dtype = "bfloat16" if variant.endswith("bfloat16") else "float32"
+        n = base if dtype == "float32" else P.make_networks({**P.network_config(obs_size, 8, cfg.ppo), "conv_dtype": dtype})
+        if variant.startswith("s2d"):
+            n = n.replace(policy_network=_s2d_net(n.policy_network), value_network=_s2d_net(n.value_network))
+        return n
+
+    def outputs(n, o):
+        return n.policy_network.apply(normalizer, params[0], o), n.value_network.apply(normalizer, params[1], o)
+
+    ref = jax.jit(lambda o: outputs(base, o))(obs)
+    raw: dict = {}
+
+    def save_now(final=False):
+        if a.no_save:
+            return
+        save("encoder_variants" + ("-tiny" if a.tiny else ""), {
+            "device": card, "batch": a.batch, "policy_batch": a.policy_batch, "experiment": a.experiment,
+            "timed_calls": a.steps, "warmup_calls": a.warmup, "results": raw, "complete": final, "jax": jax.__version__,
+            "git_sha": git_sha(), "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+
+    for variant in a.variants:
+        n = nets(variant)
+        got = jax.jit(lambda o: outputs(n, o))(obs)
+        diff = max(float(jnp.max(jnp.abs(g - r))) for g, r in zip(got, ref))
+        exact_tol = 1e-3 if variant.startswith("s2d-float32") else None
+        if exact_tol is not None and diff > exact_tol:
+            raise SystemExit(f"{variant}: outputs differ from brax's networks by {diff:.3g} > {exact_tol}: not equivalent")
+        r = raw[variant] = {"max_abs_diff_vs_float32": diff}
+
+        def loss(p, o):
+            pol = n.policy_network.apply(normalizer, p[0], o)
+            val = n.value_network.apply(normalizer, p[1], o)
+            return jnp.sum(pol) + jnp.sum(val)
+
+        grad = jax.jit(jax.value_and_grad(loss))
+        pol = jax.jit(lambda p, o: n.policy_network.apply(normalizer, p, o))
+        for phase, call in (("grad", lambda: grad(params, obs)), ("policy", lambda: pol(params[0], obs_pol))):
+            comp, t = _time(call, a.steps, a.warmup)
+            r[f"{phase}_s"], r[f"compile_{phase}_s"] = t, comp
+            print(f"{variant}: {phase} {1e3 * t:.2f} ms (max |diff| vs float32 {diff:.2g})", flush=True)
+            save_now()
+    unroll = cfg.ppo.unroll_length  # the shift is drawn per sequence: B x T x H x W x C
+    seqs = {k: v.reshape((-1, unroll) + v.shape[1:]) for k, v in obs.items()}
+    aug = jax.jit(lambda o: P.random_translate_pixels(o, k_aug))
+    comp, t = _time(lambda: aug(seqs), a.steps, a.warmup)
+    raw["augment_s"] = t
+    print(f"augment: {1e3 * t:.2f} ms per minibatch of {a.batch}", flush=True)
+
+    rows = []
+    f32 = raw.get("float32")
+    for v in a.variants:
+        r = raw[v]
+        row = {"variant": v, "grad ms": 1e3 * r["grad_s"], "policy ms": 1e3 * r["policy_s"], "max |diff|": r["max_abs_diff_vs_float32"]}
+        if f32:
+            row["grad speed-up"] = f32["grad_s"] / r["grad_s"]
+            row["policy speed-up"] = f32["policy_s"] / r["policy_s"]
+        rows.append(row)
+    cols = ["variant", "grad ms", "grad speed-up", "policy ms", "policy speed-up", "max |diff|"]
+    print(f"\n{card}: grad = both encoders+heads, value and gradient, {a.batch} images; policy = forward, "
+          f"{a.policy_batch} images; augment {1e3 * raw['augment_s']:.2f} ms; {a.steps} timed calls\n" + table(rows, cols))
+    save_now(final=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
