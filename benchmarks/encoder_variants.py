@@ -19,12 +19,12 @@ for these variants of the same networks and parameters:
 
 - ``float32``: brax's vision networks as they are (the paper's setting);
 - ``bfloat16``: ``ppo.conv_dtype=bfloat16`` (bf16 convolutions, float32 parameters);
-- ``s2d-float32`` / ``s2d-bfloat16``: the first convolution (8x8, stride 4, SAME, 3 input
-  channels: a shape tensor cores handle badly) computed as an equivalent 2x2 stride-1
-  convolution on the space-to-depth rearranged image (4x4 blocks, 48 channels), through
-  ``flax.linen.intercept_methods``, so brax's modules and parameters stay untouched.
-  Exact up to the order of the sums: the outputs are compared with the unmodified
-  networks on every run (``max |diff|`` column) and the run fails above 1e-3.
+- ``s2d-float32`` / ``s2d-bfloat16``: with ``ppo.conv1_space_to_depth=true``, the first
+  convolution (8x8, stride 4, SAME, 3 input channels: a shape tensor cores handle badly)
+  computed as an equivalent 2x2 stride-1 convolution on the space-to-depth rearranged
+  image (4x4 blocks, 48 channels; ``plugins/training/encoders.py``). Exact up to the order
+  of the sums: the outputs are compared with the unmodified networks on every run
+  (``max |diff|`` column) and the run fails above 1e-3 for ``s2d-float32``.
 
 Prints a table (ms per call, speed-up vs float32) and saves
 ``benchmarks/results/encoder_variants-<card>.json`` after every measurement. Never asserts
@@ -42,59 +42,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16")
-
-
-def space_to_depth_conv(x, kernel, bias, stride: int):
-    """``SAME`` convolution with a ``(k, k, C, O)`` kernel and stride ``s`` (``k % s == 0``),
-    computed as a ``(k/s, k/s, s*s*C, O)`` stride-1 ``VALID`` convolution on the input
-    rearranged into ``s x s`` blocks. Output ``[i, j] = sum_{u,v,c} xpad[s*i+u, s*j+v, c] K[u, v, c]``
-    with ``u = s*a + p``: block ``(i+a, j+b)``, offset ``(p, q)`` inside it."""
-    import jax
-    import jax.numpy as jnp
-
-    k, s = kernel.shape[0], stride
-    assert kernel.shape[1] == k and k % s == 0, (kernel.shape, s)
-    h, w, c = x.shape[-3:]
-    out_h, out_w = -(-h // s), -(-w // s)
-    lo_h = max((out_h - 1) * s + k - h, 0) // 2  # XLA's SAME: the smaller half before
-    lo_w = max((out_w - 1) * s + k - w, 0) // 2
-    nb_h, nb_w = out_h + k // s - 1, out_w + k // s - 1  # blocks the output reads
-    lead = x.shape[:-3]
-    x = x.reshape((-1, h, w, c))
-    x = jnp.pad(x, ((0, 0), (lo_h, nb_h * s - h - lo_h), (lo_w, nb_w * s - w - lo_w), (0, 0)))
-    n = x.shape[0]
-    x = x.reshape(n, nb_h, s, nb_w, s, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, nb_h, nb_w, s * s * c)
-    kb = k // s
-    kern = kernel.reshape(kb, s, kb, s, c, -1).transpose(0, 2, 1, 3, 4, 5).reshape(kb, kb, s * s * c, -1)
-    y = jax.lax.conv_general_dilated(x, kern.astype(x.dtype), (1, 1), "VALID",
-                                     dimension_numbers=("NHWC", "HWIO", "NHWC"))
-    if bias is not None:
-        y = y + bias.astype(y.dtype)
-    return y.reshape(lead + y.shape[1:])
-
-
-def _s2d_net(net):
-    """``net`` with every strided SAME ``linen.Conv`` whose kernel divides by its stride
-    (NatureCNN's first layer) computed by :func:`space_to_depth_conv`."""
-    import dataclasses
-
-    from flax import linen
-
-    def interceptor(next_fun, args, kwargs, context):
-        m = context.module
-        if (isinstance(m, linen.Conv) and context.method_name == "__call__" and m.padding == "SAME"
-                and isinstance(m.strides, (tuple, list)) and len(set(m.strides)) == 1 and m.strides[0] > 1
-                and len(set(m.kernel_size)) == 1 and m.kernel_size[0] % m.strides[0] == 0 and m.feature_group_count == 1):
-            kernel = m.get_variable("params", "kernel")
-            bias = m.get_variable("params", "bias") if m.use_bias else None
-            return space_to_depth_conv(args[0], kernel, bias, m.strides[0])
-        return next_fun(*args, **kwargs)
-
-    def apply(*a, **kw):
-        with linen.intercept_methods(interceptor):
-            return net.apply(*a, **kw)
-
-    return dataclasses.replace(net, apply=apply)
 
 
 def _time(fn, n: int, warmup: int) -> tuple[float, float]:
@@ -152,11 +99,9 @@ def main(argv=None) -> int:
     params = (base.policy_network.init(k_init), base.value_network.init(k_init))
 
     def nets(variant):
-        dtype = "bfloat16" if variant.endswith("bfloat16") else "float32"
-        n = base if dtype == "float32" else P.make_networks({**P.network_config(obs_size, 8, cfg.ppo), "conv_dtype": dtype})
-        if variant.startswith("s2d"):
-            n = n.replace(policy_network=_s2d_net(n.policy_network), value_network=_s2d_net(n.value_network))
-        return n
+        return P.make_networks({**P.network_config(obs_size, 8, cfg.ppo),
+                                "conv_dtype": "bfloat16" if variant.endswith("bfloat16") else "float32",
+                                "conv1_space_to_depth": variant.startswith("s2d")})
 
     def outputs(n, o):
         return n.policy_network.apply(normalizer, params[0], o), n.value_network.apply(normalizer, params[1], o)

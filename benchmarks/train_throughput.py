@@ -12,7 +12,9 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   so that batch_size * num_minibatches is a multiple of N); ``--warmup-steps`` training
   steps (compile) then ``--train-steps`` timed ones; env steps/s = timed env steps /
   timed wall time. No evaluation env is built. ``ours:N:bf16``: the same with
-  ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option).
+  ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option);
+  ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, first
+  convolution on space-to-depth blocks); ``ours:N:bf16s2d``: both.
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -44,7 +46,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 NAME = "train_throughput"
 # ours:N:<variant> parts: the paper's setting with one opt-in option changed
-VARIANTS = {"bf16": ["ppo.conv_dtype=bfloat16"]}
+VARIANTS = {"bf16": ["ppo.conv_dtype=bfloat16"], "s2d": ["ppo.conv1_space_to_depth=true"],
+            "bf16s2d": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 

@@ -90,6 +90,12 @@ class PPOConfig(Section):
         "bfloat16 (mixed precision: parameters, gradients and optimizer state stay float32) is an "
         "opt-in speed option, see docs/deviations.md.",
     )
+    conv1_space_to_depth: bool = Field(
+        False,
+        description="Compute each encoder's first convolution (8x8, stride 4) as the equivalent 2x2 stride-1 "
+        "convolution on 4x4 space-to-depth blocks: the same function up to the order of the sums, a speed "
+        "option (plugins/training/encoders.py).",
+    )
 
     @model_validator(mode="after")
     def _divisible(self):
@@ -384,7 +390,7 @@ def _field_type(tp, name):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32"}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False}
 
 
 def hashable_dump(cfg: BaseModel) -> dict[str, Any]:

@@ -37,7 +37,9 @@ configure_jax(CACHE)
 class ToyEnv:
     """Batched toy task: act = target (in ``_prop`` and as the image colour); reward
     1 - mean squared error; success (a metric) when close; 8-step episodes; resets
-    finished worlds itself, like MJXEnv."""
+    finished worlds itself, like MJXEnv. The task is learned from ``_prop``: brax's
+    per-image, per-channel LayerNorm turns a flat-coloured image into zeros, so the CNN
+    sees (almost) nothing here; tests of the encoders use textured pixels."""
 
     def __init__(self, num_worlds: int, size: int = 16, action_dim: int = 3, horizon: int = 8):
         self.num_worlds = num_worlds
@@ -227,6 +229,63 @@ def test_bfloat16_convolutions_train_in_mixed_precision():
     assert last > first + 1.0, (first, last)
     with pytest.raises(ValueError, match="conv_dtype"):
         make_networks({**trainer.netcfg, "conv_dtype": "float16"})
+
+
+@pytest.mark.parametrize("shape,k,s", [((2, 64, 64, 3), 8, 4), ((3, 63, 61, 2), 8, 4), ((2, 16, 16, 5), 4, 2),
+                                       ((2, 9, 10, 1), 6, 3), ((1, 8, 8, 3), 8, 4)])
+def test_space_to_depth_conv_is_the_strided_conv(shape, k, s):
+    """The block rearrangement computes XLA's SAME strided convolution, odd sizes included."""
+    from actionbench.plugins.training.encoders import space_to_depth_conv
+
+    kx, kk, kb = jax.random.split(jax.random.PRNGKey(0), 3)
+    x = jax.random.normal(kx, shape)
+    kernel = jax.random.normal(kk, (k, k, shape[-1], 7))
+    bias = jax.random.normal(kb, (7,))
+    want = jax.lax.conv_general_dilated(x, kernel, (s, s), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC")) + bias
+    got = space_to_depth_conv(x, kernel, bias, s)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="divisible"):
+        space_to_depth_conv(x, jax.random.normal(kk, (5, 5, shape[-1], 7)), None, 2)
+
+
+@pytest.mark.parametrize("conv_dtype", ["float32", "bfloat16"])
+def test_space_to_depth_first_conv_is_the_same_network(conv_dtype):
+    """``ppo.conv1_space_to_depth``: brax's parameters unchanged, no stride-4 convolution
+    left in the network, outputs and gradients equal to brax's own network with the same
+    conv dtype (float32: to 1e-5; bf16: within bf16 rounding), recorded in the network
+    description. Textured random pixels: the toy env's flat-coloured images are all zero
+    after brax's per-image LayerNorm, which leaves the CNN without gradient in any variant."""
+    from actionbench.plugins.training.ppo import PPOTrainer, make_networks
+
+    n = 4
+    cfg = toy_ppo_cfg(num_envs=n, num_eval_envs=n, batch_size=n, num_minibatches=2, unroll_length=4,
+                      conv_dtype=conv_dtype, conv1_space_to_depth=True)
+    env = ToyEnv(n, size=16)
+    trainer = PPOTrainer(env, None, cfg)
+    assert trainer.netcfg["conv1_space_to_depth"] is True
+    state = trainer.init(seed=0)
+    obs = dict(env.reset(jax.random.split(jax.random.PRNGKey(1), n)).obs)
+    obs.update({k: jax.random.uniform(jax.random.PRNGKey(2), v.shape) for k, v in obs.items() if k.startswith("pixels/")})
+    norm, pol, val = state.core.normalizer_params, state.core.params.policy, state.core.params.value
+    s2d = trainer.ppo_network
+    ref = make_networks({**trainer.netcfg, "conv1_space_to_depth": False})
+    jaxpr = str(jax.make_jaxpr(s2d.policy_network.apply)(norm, pol, obs))
+    convs = [ln for ln in jaxpr.splitlines() if "conv_general_dilated" in ln]
+    assert len(convs) == 3 and not any("window_strides=(4, 4)" in ln for ln in convs), convs
+    f32 = conv_dtype == "float32"
+    for net in ("policy_network", "value_network"):
+        p = pol if net == "policy_network" else val
+        a = getattr(s2d, net).apply(norm, p, obs)
+        b = getattr(ref, net).apply(norm, p, obs)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5 if f32 else 0.02)
+        ga = jax.grad(lambda q: jnp.sum(getattr(s2d, net).apply(norm, q, obs)))(p)
+        gb = jax.grad(lambda q: jnp.sum(getattr(ref, net).apply(norm, q, obs)))(p)
+        for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
+            scale = float(jnp.max(jnp.abs(y)))
+            assert scale > 0, jax.tree_util.keystr(path)  # every parameter gets a gradient
+            err = float(jnp.max(jnp.abs(x - y))) / scale
+            assert err < (1e-4 if f32 else 0.1), (jax.tree_util.keystr(path), err)
 
 
 MULTI_DEVICE_SCRIPT = r"""

@@ -57,6 +57,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import encoders
 from .brax_compat import ensure_brax_compat
 
 ensure_brax_compat()
@@ -156,6 +157,7 @@ def network_config(observation_size: Mapping[str, tuple], action_size: int, ppo_
         "value_obs_key": PROP_KEY,
         "normalize_observations": bool(ppo_cfg.normalize_observations),
         "conv_dtype": str(getattr(ppo_cfg, "conv_dtype", "float32")),
+        "conv1_space_to_depth": bool(getattr(ppo_cfg, "conv1_space_to_depth", False)),
     }
 
 
@@ -176,35 +178,13 @@ def make_networks(netcfg: Mapping[str, Any]):
         value_obs_key=netcfg.get("value_obs_key", PROP_KEY),
     )
     dtype = netcfg.get("conv_dtype", "float32")
-    if dtype == "float32":
-        return nets
-    if dtype != "bfloat16":
+    if dtype not in ("float32", "bfloat16"):
         raise ValueError(f"network conv_dtype must be 'float32' or 'bfloat16', got {dtype!r}")
-    return nets.replace(policy_network=_bf16_convs(nets.policy_network),
-                        value_network=_bf16_convs(nets.value_network))
-
-
-def _bf16_convs(net):
-    """Mixed precision for brax's vision network without forking it: the pixels and the
-    CNN kernels/biases enter ``apply`` as bfloat16, so XLA runs the three convolutions
-    (the bulk of the FLOPs) on bf16 tensor cores; the parameters, their gradients and the
-    optimizer state stay float32 (the casts are differentiable), the per-image
-    LayerNorm reduces in float32 (flax), and the MLP heads run in float32 because the
-    CNN features are concatenated with the float32 proprioception."""
-    import dataclasses
-
-    bf16 = jnp.bfloat16
-
-    def cast_cnn(path, leaf):
-        in_cnn = any(getattr(p, "key", None) is not None and str(p.key).startswith("CNN_") for p in path)
-        return leaf.astype(bf16) if in_cnn and jnp.issubdtype(leaf.dtype, jnp.floating) else leaf
-
-    def apply(processor_params, params, obs):
-        params = jax.tree_util.tree_map_with_path(cast_cnn, params)
-        obs = {k: (v.astype(bf16) if k.startswith("pixels/") else v) for k, v in obs.items()}
-        return net.apply(processor_params, params, obs).astype(jnp.float32)
-
-    return dataclasses.replace(net, apply=apply)
+    for wanted, wrap in ((dtype == "bfloat16", encoders.bf16_convs),
+                         (bool(netcfg.get("conv1_space_to_depth", False)), encoders.space_to_depth_first_conv)):
+        if wanted:
+            nets = nets.replace(policy_network=wrap(nets.policy_network), value_network=wrap(nets.value_network))
+    return nets
 
 
 def normalizer_template(observation_size: Mapping[str, tuple]):
