@@ -19,8 +19,10 @@ functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in
   last call's output so XLA cannot hoist it out of the loop).
 
 Once, independent of the dtype, after those: ``env``: the env alone, the same number of
-``env.step`` calls with a zero action, nothing stored. ``rollout - env - policy`` is what the
-rollout adds on top (storing transitions, the unroll's bookkeeping), printed as ``other``.
+``env.step`` calls with uniform random actions, nothing stored. ``rollout - env - policy``
+is what the rollout adds on top (storing transitions, the unroll's bookkeeping), printed as
+``other``; approximate, because the env's cost depends on its state (contacts, solver
+iterations) and random actions are not the policy's.
 
 Printed as a table (ms per training step, env steps/s of the whole step) and saved as
 ``benchmarks/results/ppo_step_breakdown-<card>.json`` after every measurement (a run cut
@@ -133,14 +135,17 @@ def main(argv=None) -> int:
         import jax.numpy as jnp
 
         @jax.jit
-        def f(state):
-            zero = jnp.zeros((n, env.action_size), jnp.float32)
+        def f(state, key):
+            def body(carry, _):
+                st, k = carry
+                k, ka = jax.random.split(k)
+                # uniform actions: the physics (contacts, solver iterations) of a moving arm,
+                # like the rollout's untrained policy; a zero action would hold the arm still
+                act = jax.random.uniform(ka, (n, env.action_size), minval=-1.0, maxval=1.0)
+                st = first.env.step(st, act)  # the trainer's env (metrics wrapper included), its state
+                return (st, k), jnp.sum(st.reward)
 
-            def body(st, _):
-                st = first.env.step(st, zero)  # the trainer's env (metrics wrapper included), its state
-                return st, jnp.sum(st.reward)
-
-            return jax.lax.scan(body, state, (), length=calls)[1]
+            return jax.lax.scan(body, (state, key), (), length=calls)[1]
 
         return f
 
@@ -159,7 +164,7 @@ def main(argv=None) -> int:
             print(f"{dtype}: {phase} {1e3 * t:.1f} ms per training step ({comp:.1f} s to compile and warm up)", flush=True)
             save_now()
     fn = env_only()
-    comp, env_s = _time(lambda: fn(env_state), a.steps, a.warmup)
+    comp, env_s = _time(lambda: fn(env_state, key), a.steps, a.warmup)
     shared["env_s"], shared["compile_env_s"] = env_s, comp
     print(f"env alone: {1e3 * env_s:.1f} ms per training step ({calls} steps of {n} envs; {comp:.1f} s to compile)", flush=True)
     save_now()

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The training-speed batch of issue #9 in one device call (after setup.sh), most telling
+# first, each step under its own time limit, everything packed into ONE file for the trip
+# back ($OUT/results-perf.tar.gz: the logs and JSON of every step, even of a step cut by
+# its limit; the device tool returns at most 8 files):
+#   1. encoder_variants.py: the encoders' value+grad on a minibatch and the policy pass,
+#      float32 / bfloat16 / space-to-depth first conv (ENC_S, default 120 s);
+#   2. ppo_step_breakdown.py: one training step = env + policy + other (rollout) + learn,
+#      float32 and bfloat16 (BREAKDOWN_S, default 200 s);
+#   3. train_throughput.py PARTS (default: the space-to-depth variants at 1024 and 4096
+#      envs; add playground:1024 for the ratio, ~135 s) (THROUGHPUT_S, default 200 s).
+#   PARTS="ours:1024:s2d ours:1024:bf16s2d playground:1024" THROUGHPUT_S=330 bash benchmarks/gpu/perf.sh
+# TINY=1 runs each step's --tiny CPU check instead (ABENV=/dev/null to skip /tmp/abenv).
+set -uo pipefail
+source "${ABENV:-/tmp/abenv}"
+T=${TINY:+--tiny}
+[ -n "$T" ] && PARTS=${PARTS:-ours:4:s2d ours:4:bf16s2d}
+DIR=${OUT:-/tmp/out}/perf
+mkdir -p "$DIR"
+export ACTIONBENCH_BENCH_OUT=$DIR
+nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | sed 's/^/card: /' | tee "$DIR/card.txt"
+step() {  # step NAME LIMIT_S CMD...: run, keep the filtered log, print its tail
+  local name=$1 lim=$2; shift 2
+  echo "--- $name (up to $lim s): $*"
+  timeout -s TERM "$lim" "$@" 2>&1 | grep -v -E "^Module |linesearch|solver iterations|Warp CUDA|To disable|^   " \
+    | tr '\r' '\n' > "$DIR/$name.log"
+  echo "exit ${PIPESTATUS[0]}" >> "$DIR/$name.log"
+  tail -14 "$DIR/$name.log"
+}
+step encoders "${ENC_S:-120}" python3 benchmarks/encoder_variants.py $T
+step breakdown "${BREAKDOWN_S:-200}" python3 benchmarks/ppo_step_breakdown.py --steps 8 $T
+step throughput "${THROUGHPUT_S:-200}" python3 benchmarks/train_throughput.py $T \
+  --parts ${PARTS:-ours:1024:s2d ours:1024:bf16s2d ours:4096:bf16s2d} --budget-s $(( ${THROUGHPUT_S:-200} - 10 )) \
+  --playground-steps 1500000 --playground-evals 4
+tar -czf "${OUT:-/tmp/out}/results-perf.tar.gz" -C "$(dirname "$DIR")" perf && rm -rf "$DIR"
+ls -la "${OUT:-/tmp/out}"
