@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from actionbench.core.errors import ConfigError
 from actionbench.core.experiments import load_experiment
 from actionbench.core.registry import get_registry
 from actionbench.plugins.backends.env_spec import make_env_spec
@@ -110,7 +111,8 @@ def test_seeds_differ_and_one_seed_repeats(push_spec):
     a2 = D.draw_model_fields(m, rs, D.dr_key(0), 8)
     b = D.draw_model_fields(m, rs, D.dr_key(1), 8)
     assert set(a) == {"cam_pos", "cam_quat", "light_pos", "light_dir", "light_castshadow", "geom_rgba",
-                      "actuator_gainprm", "actuator_biasprm", "geom_friction", "body_mass", "body_inertia", "geom_pos"}
+                      "actuator_gainprm", "actuator_biasprm", "geom_friction", "body_mass", "body_inertia", "geom_pos",
+                      "body_subtreemass", "body_invweight0", "dof_invweight0"}
     for k in a:
         np.testing.assert_array_equal(np.asarray(a[k]), np.asarray(a2[k]), err_msg=k)
         if k != "light_castshadow":  # a bool of 8 worlds may coincide
@@ -393,6 +395,60 @@ def test_grid_images_differ_and_repeat_and_seeds_differ(tmp_path):
 
     png = cv2.imread(str(out))
     assert png.shape == (4 * 128 + 5 * 2, 4 * 128 + 5 * 2, 3)
+
+
+def test_cuboid_mass_keeps_the_derived_masses_consistent(push_spec):
+    """A heavier cuboid gets the subtree mass and inverse weights MuJoCo's own
+    ``mj_setConst`` computes for it (stale ones make pressed cuboids explode, see
+    ``test_pressed_heavy_cuboids_stay_on_the_floor``); a body that is not a free leaf is refused."""
+    r = B.CuboidDynamics(B.CuboidDynamicsParams())
+    u = np.array([[0.3, 0.0], [0.7, 0.5], [0.1, 1.0]])
+    fields = D.model_fields_from_uniforms(push_spec.mj_model, [r], {r.name: u})
+    b = push_spec.ids["box_body"]
+    for w in range(len(u)):
+        ours = fresh_model(push_spec)
+        for name, v in fields.items():
+            getattr(ours, name)[...] = np.asarray(v[w])
+        ref = fresh_model(push_spec)
+        ref.body_mass[b], ref.body_inertia[b] = ours.body_mass[b], ours.body_inertia[b]
+        mujoco.mj_setConst(ref, mujoco.MjData(ref))
+        for name in ("body_subtreemass", "body_invweight0", "dof_invweight0"):
+            np.testing.assert_allclose(getattr(ours, name), getattr(ref, name), rtol=1e-6, err_msg=f"world {w}: {name}")
+    assert float(fields["body_mass"][2, b]) == pytest.approx(1.5 * push_spec.mj_model.body_mass[b])
+    with pytest.raises(ConfigError, match="not a free body"):
+        B.CuboidDynamics(B.CuboidDynamicsParams(body="hand", geom="box")).model_fields(D.ModelView(push_spec.mj_model), u)
+
+
+@pytest.mark.slow
+def test_pressed_heavy_cuboids_stay_on_the_floor():
+    """Regression (MJX-Warp, push, every randomizer on): a scripted pose-increment push
+    presses the cuboid between the fingers and the floor and then sweeps it 10 cm. With the
+    derived masses stale, 5-7 of these 8 worlds shot the cuboid away (metres to kilometres
+    in one step, rewards down to the -1000 clip); now none does, and every cuboid is pushed."""
+    from actionbench.plugins.backends.mjx_env import MJXEnv
+
+    cfg, _ = load_experiment("fig-push-sim")
+    n = 8
+    env = MJXEnv(make_env_spec(cfg, "ee_pose_increment"), n, render=False, dr_key=D.dr_key(0))
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    tcp = np.asarray(env._reset_jit(keys).info["prev_tcp"])
+    s = env._reset_jit(keys, jnp.asarray(np.stack([tcp[:, 0] + 0.08, tcp[:, 1], np.zeros(n)], axis=1)))
+    bid = env.ids["box_body"]
+    start = np.asarray(s.pipeline_state.xpos[:, bid])
+    pushed, worst = np.zeros(n), np.zeros(n)
+    for i in range(40):
+        a = np.zeros((n, env.action_size), np.float32)
+        a[:, 2] = np.clip((0.03 - np.asarray(s.info["prev_tcp"])[:, 2]) / 0.05, -0.3, 0.3)  # down to 3 cm, hold
+        if i >= 22:
+            a[:, 0] = 0.3  # then forward, into the cuboid
+        s = env._step_jit(s, jnp.asarray(a))
+        assert not np.asarray(s.done).any(), (i, np.asarray(s.done))
+        worst = np.maximum(worst, np.asarray(s.metrics["pushed_distance"]))
+        pushed += np.asarray(s.metrics["reward_displacement"]) * np.asarray(s.metrics["in_base"])
+        assert np.asarray(s.reward).min() > -0.5, (i, np.asarray(s.reward))
+    moved = np.linalg.norm(np.asarray(s.pipeline_state.xpos[:, bid])[:, :2] - start[:, :2], axis=1)
+    assert worst.max() < 0.05, worst  # at most 5 cm in one 40 ms step
+    assert (moved > 0.015).all() and (pushed > 0.01).all(), (moved, pushed)  # 2-9 cm, 2-4 cm of it in the base
 
 
 @pytest.mark.slow

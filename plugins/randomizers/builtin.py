@@ -326,6 +326,22 @@ class CuboidDynamicsParams(RandomizerParams):
 
 
 class CuboidDynamics(_ModelRandomizer):
+    """Friction, mass and inertia of a free cuboid.
+
+    MuJoCo derives two things from the masses at compile time that the step reads:
+    ``body_subtreemass`` (the divisor of each tree's centre of mass, the point the com-based
+    dynamics are expressed about) and the inverse weights ``body_invweight0`` /
+    ``dof_invweight0`` (the scale of each contact's regularization). Left at the base
+    model's values, as Playground's ``domain_randomize`` and the reference code leave them,
+    a cuboid made up to 1.5x heavier has its centre of mass computed up to 1.5x too far out;
+    pressed between a finger and the floor it then sinks in and is shot away (metres to
+    kilometres in one 40 ms step on MJX-Warp; 7 of 8 scripted pushes at mass x1.38). For a
+    free body with no children both scale exactly with the mass factor (mass and inertia
+    share it), so they are written here too: the result equals what ``mj_setConst`` gives
+    for the scaled model (``tests/test_randomization.py``), and the same scripted pushes
+    then run without a single ejection. A deviation from the reference, docs/deviations.md.
+    """
+
     name = "cuboid_dynamics"
     Params = CuboidDynamicsParams
     num_uniforms = 2  # friction, mass
@@ -335,17 +351,32 @@ class CuboidDynamics(_ModelRandomizer):
         p = self.params
         g = _require(model, "geom", p.geom, self.name)
         b = _require(model, "body", p.body, self.name)
+        mj = model.mj
+        adr, num = int(mj.body_dofadr[b]), int(mj.body_dofnum[b])
+        free_leaf = (int(mj.body_parentid[b]) == 0 and int(mj.body_jntnum[b]) == 1 and num == 6
+                     and not any(int(mj.body_parentid[i]) == b for i in range(mj.nbody)))
+        if not free_leaf:
+            raise ConfigError(f"randomizers.{self.name}: body {p.body!r} is not a free body without children "
+                              "(one free joint on the world); its derived masses would not scale with its mass")
         n = u.shape[0]
         fr = model.world("geom_friction", n, xp)
         mass = model.world("body_mass", n, xp)
         inertia = model.world("body_inertia", n, xp)
+        sub = model.world("body_subtreemass", n, xp)
+        iw = model.world("body_invweight0", n, xp)
+        dof_iw = model.world("dof_invweight0", n, xp)
         f = xp.astype(_scale(u[:, 0], p.friction_scale), fr.dtype)
         m = xp.astype(_scale(u[:, 1], p.mass_scale), mass.dtype)
         new_fr = xp.concat([fr[:, g, 0:1] * f[:, None], fr[:, g, 1:]], axis=-1)
+        dofs = list(range(adr, adr + num))
         return {
             "geom_friction": _set_row(xp, fr, g, new_fr),
             "body_mass": _set_row(xp, mass, b, mass[:, b] * m),
             "body_inertia": _set_row(xp, inertia, b, inertia[:, b] * m[:, None]),
+            # the cuboid is its own tree: its subtree is itself; the world's holds every body
+            "body_subtreemass": _set_rows(xp, sub, [0, b], xp.stack([sub[:, 0] + mass[:, b] * (m - 1), mass[:, b] * m], axis=1)),
+            "body_invweight0": _set_row(xp, iw, b, iw[:, b] / xp.astype(m, iw.dtype)[:, None]),
+            "dof_invweight0": _set_rows(xp, dof_iw, dofs, dof_iw[:, adr:adr + num] / xp.astype(m, dof_iw.dtype)[:, None]),
         }
 
     def ranges(self):

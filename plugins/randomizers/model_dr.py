@@ -19,8 +19,10 @@ generators), it reproduces their distribution: same functions, same ranges.
 Keys: each randomizer draws from ``fold_in(key, crc32(name))``, so its draws do not
 depend on which other randomizers are on, and each column of its ``(N, k)`` uniforms
 feeds one quantity (independent draws). Derived model quantities that MuJoCo computes at
-compile time (``body_subtreemass``, ``*_invweight0``, ``actuator_acc0``) are left as the
-base model has them, on both backends (as Playground does), so both see the same model.
+compile time are written by the randomizer that changes their inputs where the step
+depends on them (``cuboid_dynamics``: the cuboid's subtree mass and inverse weights; stale
+ones make a pressed heavier cuboid explode) and otherwise left as the base model has them
+(``actuator_acc0``), on both backends alike, so both see the same model.
 """
 
 from __future__ import annotations
