@@ -421,34 +421,24 @@ def test_cuboid_mass_keeps_the_derived_masses_consistent(push_spec):
 
 @pytest.mark.slow
 def test_pressed_heavy_cuboids_stay_on_the_floor():
-    """Regression (MJX-Warp, push, every randomizer on): a scripted pose-increment push
-    presses the cuboid between the fingers and the floor and then sweeps it 10 cm. With the
-    derived masses stale, 5-7 of these 8 worlds shot the cuboid away (metres to kilometres
-    in one step, rewards down to the -1000 clip); now none does, and every cuboid is pushed."""
+    """Regression (MJX-Warp, push, every randomizer on, seed 0's worlds): the scripted
+    press-and-push of ``benchmarks/push_contact_probe.py`` presses the cuboid between the
+    fingers and the floor, then sweeps into it. With the derived masses stale 7 of these 8
+    worlds ended, the cuboid moving up to 33 m in one step (``--stale-derived-masses``);
+    now none ends, no step moves it more than 5 cm, and every cuboid is pushed."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from push_contact_probe import press_and_push
+
     from actionbench.plugins.backends.mjx_env import MJXEnv
 
     cfg, _ = load_experiment("fig-push-sim")
-    n = 8
-    env = MJXEnv(make_env_spec(cfg, "ee_pose_increment"), n, render=False, dr_key=D.dr_key(0))
-    keys = jax.random.split(jax.random.PRNGKey(0), n)
-    tcp = np.asarray(env._reset_jit(keys).info["prev_tcp"])
-    s = env._reset_jit(keys, jnp.asarray(np.stack([tcp[:, 0] + 0.08, tcp[:, 1], np.zeros(n)], axis=1)))
-    bid = env.ids["box_body"]
-    start = np.asarray(s.pipeline_state.xpos[:, bid])
-    pushed, worst = np.zeros(n), np.zeros(n)
-    for i in range(40):
-        a = np.zeros((n, env.action_size), np.float32)
-        a[:, 2] = np.clip((0.03 - np.asarray(s.info["prev_tcp"])[:, 2]) / 0.05, -0.3, 0.3)  # down to 3 cm, hold
-        if i >= 22:
-            a[:, 0] = 0.3  # then forward, into the cuboid
-        s = env._step_jit(s, jnp.asarray(a))
-        assert not np.asarray(s.done).any(), (i, np.asarray(s.done))
-        worst = np.maximum(worst, np.asarray(s.metrics["pushed_distance"]))
-        pushed += np.asarray(s.metrics["reward_displacement"]) * np.asarray(s.metrics["in_base"])
-        assert np.asarray(s.reward).min() > -0.5, (i, np.asarray(s.reward))
-    moved = np.linalg.norm(np.asarray(s.pipeline_state.xpos[:, bid])[:, :2] - start[:, :2], axis=1)
-    assert worst.max() < 0.05, worst  # at most 5 cm in one 40 ms step
-    assert (moved > 0.015).all() and (pushed > 0.01).all(), (moved, pushed)  # 2-9 cm, 2-4 cm of it in the base
+    r = press_and_push(MJXEnv(make_env_spec(cfg, "ee_pose_increment"), 8, render=False, dr_key=D.dr_key(0)), seed=0)
+    assert not r["ended"].any(), r
+    assert r["largest_step_displacement"].max() < 0.05 and r["worst_step_reward"].min() > -0.5, r
+    assert (r["moved"] > 0.015).all() and (r["pushed_in_base"] > 0.01).all(), r  # 2-9 cm, 2-4 cm of it in the base
 
 
 @pytest.mark.slow

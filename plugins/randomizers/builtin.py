@@ -334,8 +334,9 @@ class CuboidDynamics(_ModelRandomizer):
     ``dof_invweight0`` (the scale of each contact's regularization). Left at the base
     model's values, as Playground's ``domain_randomize`` and the reference code leave them,
     a cuboid made up to 1.5x heavier has its centre of mass computed up to 1.5x too far out;
-    pressed between a finger and the floor it then sinks in and is shot away (metres to
-    kilometres in one 40 ms step on MJX-Warp; 7 of 8 scripted pushes at mass x1.38). For a
+    pressed between a finger and the floor it then sinks in and is shot away (7 of 8
+    scripted pushes, up to 33 m in one 40 ms step on MJX-Warp:
+    ``benchmarks/push_contact_probe.py --stale-derived-masses``). For a
     free body with no children both scale exactly with the mass factor (mass and inertia
     share it), so they are written here too: the result equals what ``mj_setConst`` gives
     for the scaled model (``tests/test_randomization.py``), and the same scripted pushes
