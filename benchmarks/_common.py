@@ -32,6 +32,23 @@ def _fmt(v):
     return str(v)
 
 
+def time_calls(fn, n: int, warmup: int) -> tuple[float, float]:
+    """(seconds of the ``warmup`` untimed calls, compile included; mean seconds per call
+    over ``n`` timed calls), each call waited for with ``jax.block_until_ready``."""
+    import time
+
+    import jax
+
+    t = time.perf_counter()
+    for _ in range(warmup):
+        jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(n):
+        jax.block_until_ready(fn())
+    return first, (time.perf_counter() - t) / max(n, 1)
+
+
 def save(name: str, payload: dict, out_dir: Path | None = None) -> Path:
     from actionbench.core.provenance import atomic_write_json
 

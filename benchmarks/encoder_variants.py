@@ -44,19 +44,6 @@ sys.path.insert(0, str(HERE))
 VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16")
 
 
-def _time(fn, n: int, warmup: int) -> tuple[float, float]:
-    import jax
-
-    t = time.perf_counter()
-    for _ in range(warmup):
-        jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(n):
-        jax.block_until_ready(fn())
-    return first, (time.perf_counter() - t) / max(n, 1)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--batch", type=int, default=2560, help="images per SGD minibatch (256 envs x unroll 10)")
@@ -77,7 +64,7 @@ def main(argv=None) -> int:
     import jax
     import jax.numpy as jnp
 
-    from _common import save, table
+    from _common import save, table, time_calls
     from actionbench.core.experiments import load_experiment
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.mjx_env import PIXELS_KEY
@@ -134,14 +121,14 @@ def main(argv=None) -> int:
         grad = jax.jit(jax.value_and_grad(loss))
         pol = jax.jit(lambda p, o: n.policy_network.apply(normalizer, p, o))
         for phase, call in (("grad", lambda: grad(params, obs)), ("policy", lambda: pol(params[0], obs_pol))):
-            comp, t = _time(call, a.steps, a.warmup)
+            comp, t = time_calls(call, a.steps, a.warmup)
             r[f"{phase}_s"], r[f"compile_{phase}_s"] = t, comp
             print(f"{variant}: {phase} {1e3 * t:.2f} ms (max |diff| vs float32 {diff:.2g})", flush=True)
             save_now()
     unroll = cfg.ppo.unroll_length  # the shift is drawn per sequence: B x T x H x W x C
     seqs = {k: v.reshape((-1, unroll) + v.shape[1:]) for k, v in obs.items()}
     aug = jax.jit(lambda o: P.random_translate_pixels(o, k_aug))
-    comp, t = _time(lambda: aug(seqs), a.steps, a.warmup)
+    comp, t = time_calls(lambda: aug(seqs), a.steps, a.warmup)
     raw["augment_s"] = t
     print(f"augment: {1e3 * t:.2f} ms per minibatch of {a.batch}", flush=True)
 

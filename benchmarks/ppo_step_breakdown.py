@@ -40,20 +40,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 
-def _time(fn, n: int, warmup: int) -> tuple[float, float]:
-    """(compile+warmup seconds, mean seconds per call over n timed calls)."""
-    import jax
-
-    t = time.perf_counter()
-    for _ in range(warmup):
-        jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(n):
-        jax.block_until_ready(fn())
-    return first, (time.perf_counter() - t) / max(n, 1)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", type=int, default=1024)
@@ -71,7 +57,7 @@ def main(argv=None) -> int:
     configure_jax()
     import jax
 
-    from _common import save, table
+    from _common import save, table, time_calls
     from actionbench.core.experiments import load_experiment
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.env_spec import make_env_spec
@@ -158,13 +144,13 @@ def main(argv=None) -> int:
     for phase, build, call in phases:
         for dtype in a.dtypes:
             fn = build(trainers[dtype])
-            comp, t = _time(lambda: call(fn), a.steps, a.warmup)
+            comp, t = time_calls(lambda: call(fn), a.steps, a.warmup)
             raw[dtype][f"{phase}_s"] = t
             raw[dtype][f"compile_{phase}_s"] = comp
             print(f"{dtype}: {phase} {1e3 * t:.1f} ms per training step ({comp:.1f} s to compile and warm up)", flush=True)
             save_now()
     fn = env_only()
-    comp, env_s = _time(lambda: fn(env_state, key), a.steps, a.warmup)
+    comp, env_s = time_calls(lambda: fn(env_state, key), a.steps, a.warmup)
     shared["env_s"], shared["compile_env_s"] = env_s, comp
     print(f"env alone: {1e3 * env_s:.1f} ms per training step ({calls} steps of {n} envs; {comp:.1f} s to compile)", flush=True)
     save_now()

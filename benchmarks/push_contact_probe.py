@@ -96,20 +96,20 @@ def main(argv=None) -> int:
                                                        getattr(env.mx, k).shape) for k in DERIVED})
     t = time.perf_counter()
     r = press_and_push(env, a.seed)
-    alive = ~r["ended"]
-    worst_disp, worst_r, zmin, moved = r["largest_step_displacement"], r["worst_step_reward"], r["lowest_z"], r["moved"]
     wall = time.perf_counter() - t
-    rows = [{"world": w, "ended": bool(not alive[w]), "largest step displacement m": float(worst_disp[w]),
-             "worst step reward": float(worst_r[w]), "lowest cuboid z m": float(zmin[w]), "moved m": float(moved[w])}
+    ended = int(r["ended"].sum())
+    rows = [{"world": w, "ended": bool(r["ended"][w]), "largest step displacement m": float(r["largest_step_displacement"][w]),
+             "worst step reward": float(r["worst_step_reward"][w]), "lowest cuboid z m": float(r["lowest_z"][w]),
+             "moved m": float(r["moved"][w])}
             for w in range(n)]
     tag = "stale derived masses (reference DR)" if a.stale_derived_masses else "derived masses consistent"
     print(f"push contact probe, {tag}, seed {a.seed}'s worlds, {device_name()}: "
-          f"{int((~alive).sum())} of {n} worlds ended ({wall:.0f} s for 40 steps)")
+          f"{ended} of {n} worlds ended ({wall:.0f} s for 40 steps)")
     print(table(rows, list(rows[0])))
     if not a.no_save:
         path = save("push_contact_probe" + ("-stale" if a.stale_derived_masses else ""), {
             "device": device_name(), "seed": a.seed, "worlds": n, "stale_derived_masses": a.stale_derived_masses,
-            "ended": int((~alive).sum()), "rows": rows, "git_sha": git_sha(),
+            "ended": ended, "rows": rows, "git_sha": git_sha(),
             "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
         print(f"saved {path}")
     return 0
