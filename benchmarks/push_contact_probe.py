@@ -90,10 +90,10 @@ def main(argv=None) -> int:
     spec = make_env_spec(cfg, "ee_pose_increment")
     n = a.worlds
     env = MJXEnv(spec, n, render=False, dr_key=dr_key(a.seed))
-    if a.stale_derived_masses:  # before the first call: the jitted step reads env.mx when traced
+    if a.stale_derived_masses:  # the worlds' model travels in the state from reset (env.model_fields)
         m = spec.mj_model
-        env.mx = env.mx.replace(**{k: jnp.broadcast_to(jnp.asarray(getattr(m, k), getattr(env.mx, k).dtype),
-                                                       getattr(env.mx, k).shape) for k in DERIVED})
+        f = env.model_fields
+        env.model_fields = {**f, **{k: jnp.broadcast_to(jnp.asarray(getattr(m, k), f[k].dtype), f[k].shape) for k in DERIVED}}
     t = time.perf_counter()
     r = press_and_push(env, a.seed)
     wall = time.perf_counter() - t

@@ -445,7 +445,7 @@ def test_pressed_heavy_cuboids_stay_on_the_floor():
 def test_randomized_push_worlds_step():
     """Physics reads the batched friction, mass, inertia and gains (push): two worlds reset
     from the same key and given the same action differ only through their models."""
-    from actionbench.plugins.backends.mjx_env import MJXEnv
+    from actionbench.plugins.backends.mjx_env import MODEL_KEY, MJXEnv
 
     cfg, _ = load_experiment("fig-push-sim")
     env = MJXEnv(make_env_spec(cfg, "joint_velocity"), 2, render=False, dr_key=D.dr_key(0))
@@ -458,3 +458,22 @@ def test_randomized_push_worlds_step():
     assert np.all(np.isfinite(qvel))
     arm = env.ids["qvel_arm"]
     assert np.abs(qvel[0, arm] - qvel[1, arm]).max() > 1e-4  # the gain scales differ per world
+
+    # Another seed's worlds are an argument of the compiled reset and step, not constants
+    # in them: the same programs run them (no retrace, same lowered text, so also a
+    # persistent-cache hit in a new process) and give what an env built for that seed gives.
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    act = jnp.full((2, env.action_size), -0.4)
+    text0 = env._reset_compiled.lower(keys, None, env.model_fields).as_text()
+    q0 = np.asarray(env._step_jit(env._reset_jit(keys), act).pipeline_state.qvel)
+    env.set_dr_key(D.dr_key(1))
+    assert env._reset_compiled.lower(keys, None, env.model_fields).as_text() == text0
+    s1 = env._step_jit(env._reset_jit(keys), act)
+    assert env._reset_compiled._cache_size() == 1 and env._step_jit._cache_size() == 1
+    fresh = MJXEnv(make_env_spec(cfg, "joint_velocity"), 2, render=False, dr_key=D.dr_key(1))
+    for k in fresh.model_fields:
+        np.testing.assert_array_equal(np.asarray(s1.info[MODEL_KEY][k]), np.asarray(fresh.model_fields[k]), err_msg=k)
+    f1 = fresh._step_jit(fresh._reset_jit(keys), act)
+    q1 = np.asarray(s1.pipeline_state.qvel)
+    np.testing.assert_array_equal(q1, np.asarray(f1.pipeline_state.qvel))
+    assert np.abs(q1 - q0).max() > 1e-4  # and the seeds' worlds differ

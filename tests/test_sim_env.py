@@ -252,8 +252,9 @@ def test_auto_reset_start_pose_equals_full_forward(env_factory, experiment):
         q, tcp = env._initial_qpos(reset)
         reset = reset._replace(box_pos=jnp.where(reset.guided[:, None], tcp, reset.box_pos))
     d0 = env._apply_reset(stale, reset, q)
-    full = jax.jit(env._forward)(d0)
-    fast = jax.jit(env._start_pose)(d0, reset.guided)
+    mx = env.mx  # the batched model of the env's draw (fig-push-sim randomizes dynamics)
+    full = jax.jit(env._forward)(d0, mx)
+    fast = jax.jit(env._start_pose)(d0, reset.guided, mx)
     a, b = env._scene(full), env._scene(fast)
     for name, x, y in zip(a._fields, a, b):
         if name == "qacc":  # the start's qacc is never read (no jerk on a first step)
@@ -265,6 +266,6 @@ def test_auto_reset_start_pose_equals_full_forward(env_factory, experiment):
             np.testing.assert_allclose(x, y, atol=2e-5, err_msg=name)
     if env.spec.task.has_gripper:
         assert np.asarray(a.left_pad_box).tolist() == [True, False]  # the guided start is a grasp
-    img_full = np.asarray(jax.jit(env._pixels)(full, pixel_u)[1])
-    img_fast = np.asarray(jax.jit(env._pixels)(fast, pixel_u)[1])
+    img_full = np.asarray(jax.jit(env._pixels)(full, pixel_u, mx)[1])
+    img_fast = np.asarray(jax.jit(env._pixels)(fast, pixel_u, mx)[1])
     np.testing.assert_allclose(img_fast, img_full, atol=1e-3)

@@ -398,6 +398,33 @@ def test_smoke_training_real_env(reference_run):
 
 
 @pytest.mark.slow
+def test_another_seed_reuses_the_compiled_trainer(reference_run, tmp_path):
+    """fig-pick-sim randomizes the model per seed; seed 1 trains with the trainer seed 0
+    compiled (same envs, no new compilation of reset, step or evaluation), in seed 1's
+    own worlds (training and held-out evaluation ones)."""
+    from actionbench.plugins.randomizers.model_dr import dr_key, randomized_fields
+    from actionbench.plugins.training.run import EVAL_DR_OFFSET, get_trainer, resolve_train_config, train_command
+
+    cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    trainer = get_trainer(cfg, ACTION_SPACE, 0)
+    env = trainer.env.unwrapped
+    assert env.model_fields, "fig-pick-sim has model-level randomizers"
+    compiled = [f._cache_size() for f in (trainer._train_step, trainer._reset, trainer._eval)]
+    seed0 = {k: np.asarray(v) for k, v in env.model_fields.items()}
+    r = train_command("fig-pick-sim", ACTION_SPACE, [1], tmp_path, NUM_ENVS, STEPS, TINY)[0]
+    assert r["done"] and r["env_steps"] == STEPS
+    assert get_trainer(cfg, ACTION_SPACE, 1) is trainer
+    assert [f._cache_size() for f in (trainer._train_step, trainer._reset, trainer._eval)] == compiled
+    for e, key in ((env, dr_key(1)), (trainer.eval_env, dr_key(1 + EVAL_DR_OFFSET))):
+        want = randomized_fields(e._mj, e._base_mx, e.spec.randomizers, key, e.num_worlds)
+        for k, v in want.items():
+            np.testing.assert_array_equal(np.asarray(e.model_fields[k]), np.asarray(v), err_msg=k)
+    assert any(not np.array_equal(seed0[k], np.asarray(env.model_fields[k])) for k in seed0)
+    get_trainer(cfg, ACTION_SPACE, 0)  # back to seed 0's worlds for the tests after this one
+    np.testing.assert_array_equal(np.asarray(env.model_fields[next(iter(seed0))]), seed0[next(iter(seed0))])
+
+
+@pytest.mark.slow
 def test_resume_refuses_other_settings(reference_run, tmp_path):
     import shutil
 

@@ -26,6 +26,8 @@ from .env_spec import EnvSpec, scene_state_from, frame_rot
 
 PIXELS_KEY = "pixels/view_0"
 PROP_KEY = "_prop"
+#: ``state.info`` entry with the worlds' randomized model fields (see :meth:`MJXEnv.reset`)
+MODEL_KEY = "_model_fields"
 NOISE_DIM = 15  # 7 q + 7 qdot + 1 ee height
 
 
@@ -37,7 +39,7 @@ class MJXEnv:
                  dr_key=None):
         from mujoco import mjx
 
-        from actionbench.plugins.randomizers.model_dr import needs_shadows, randomize_model, dr_key as seed_dr_key
+        from actionbench.plugins.randomizers.model_dr import needs_shadows, dr_key as seed_dr_key
 
         self.spec = spec
         self.num_worlds = int(num_worlds)
@@ -45,10 +47,10 @@ class MJXEnv:
         self.impl = impl
         m = spec.mj_model
         self._mj = m
-        self.mx = mjx.put_model(m, impl=impl)
+        self._base_mx = mjx.put_model(m, impl=impl)
         # Model-level DR: per-world fields from the run's key (dr_key; default: seed 0's stream),
         # vmapped with in_axes=(self.mx_axes, 0). No model randomizer: mx unchanged, axes all None.
-        self.mx, self.mx_axes = randomize_model(m, self.mx, spec.randomizers, seed_dr_key(0) if dr_key is None else dr_key, self.num_worlds)
+        self.set_dr_key(seed_dr_key(0) if dr_key is None else dr_key)
         self._naconmax = naconmax_per_world * self.num_worlds
         self._njmax = njmax
         self.size = spec.cfg.robot.image_size
@@ -78,8 +80,31 @@ class MJXEnv:
             guided_sensors[sens[name]] = 1.0
         guided_sensors[sens["robot_box"]] = 2.0  # both pads lie in link0's subtree
         self._guided_sensors = jnp.asarray(guided_sensors)
-        self._reset_jit = jax.jit(self.reset)
+        self._reset_compiled = jax.jit(self.reset)
         self._step_jit = jax.jit(self.step)
+
+    def set_dr_key(self, dr_key) -> None:
+        """Draw the worlds' randomized model from ``dr_key`` (another seed's worlds).
+
+        The drawn fields (``self.model_fields``, shapes fixed by the model and world
+        count) travel in the state (``info[MODEL_KEY]``) and into ``reset`` as an
+        argument, so functions compiled for one draw run any other: a new seed reuses
+        this env's render context and every compiled step, and its programs are the same
+        HLO (persistent-cache hits across processes). ``self.mx`` keeps the batched model
+        of the current draw for code that reads it directly."""
+        from actionbench.plugins.randomizers.model_dr import model_axes, randomized_fields
+
+        self.model_fields = randomized_fields(self._mj, self._base_mx, self.spec.randomizers, dr_key, self.num_worlds)
+        self.mx = self._base_mx.replace(**self.model_fields) if self.model_fields else self._base_mx
+        self.mx_axes = model_axes(self._base_mx, self.model_fields)
+
+    def _reset_jit(self, keys, box_pose=None):
+        """Jitted :meth:`reset` of the current draw (its fields passed as an argument)."""
+        return self._reset_compiled(keys, box_pose, self.model_fields)
+
+    def _model(self, model_fields):
+        """The batched model with these per-world fields (tracers inside jit)."""
+        return self._base_mx.replace(**model_fields) if model_fields else self._base_mx
 
     # -- brax Env protocol -------------------------------------------------------------
     @property
@@ -111,33 +136,33 @@ class MJXEnv:
 
         return jax.vmap(one)(jnp.arange(self.num_worlds))
 
-    def _physics(self, d):
+    def _physics(self, d, mx):
         from mujoco import mjx
 
         step = jax.vmap(mjx.step, in_axes=(self.mx_axes, 0))
 
         def body(_, dd):
-            return step(self.mx, dd)
+            return step(mx, dd)
 
         return jax.lax.fori_loop(0, self.spec.n_substeps, body, d)
 
-    def _forward(self, d):
+    def _forward(self, d, mx):
         from mujoco import mjx
 
-        return jax.vmap(mjx.forward, in_axes=(self.mx_axes, 0))(self.mx, d)
+        return jax.vmap(mjx.forward, in_axes=(self.mx_axes, 0))(mx, d)
 
     def _scene(self, d):
         return scene_state_from(d.qpos, d.qvel, d.qacc, d.site_xpos, d.site_xmat, d.xpos, d.xmat, d.sensordata,
                                 d.geom_xpos, d.cam_xpos, d.cam_xmat, self.ids, jnp)
 
-    def _pixels(self, d, pixel_u):
+    def _pixels(self, d, pixel_u, mx):
         from mujoco import mjx
 
         if self.rc is None:
             return d, jnp.zeros((self.num_worlds, self.size, self.size, 3), jnp.float32)
         rc = self.rc.pytree()
-        d = jax.vmap(mjx.refit_bvh, in_axes=(self.mx_axes, 0, None))(self.mx, d, rc)
-        packed, _, d = jax.vmap(mjx.render, in_axes=(self.mx_axes, 0, None))(self.mx, d, rc)
+        d = jax.vmap(mjx.refit_bvh, in_axes=(self.mx_axes, 0, None))(mx, d, rc)
+        packed, _, d = jax.vmap(mjx.render, in_axes=(self.mx_axes, 0, None))(mx, d, rc)
         rgb = jax.vmap(lambda p: mjx.get_rgb(rc, self.ids["camera"], p))(packed)
         for r in self.obs_randomizers:
             rgb = r.pixels(rgb, pixel_u[r.name])
@@ -210,29 +235,38 @@ class MJXEnv:
             "truncation": jnp.zeros((n,), jnp.float32),
         }
 
-    def _obs(self, d, scene, info, grasped):
+    def _obs(self, d, scene, info, grasped, mx):
         noise_key, sub = jax.vmap(lambda k: tuple(jax.random.split(k)))(info["noise_key"])
         noise = jax.vmap(lambda k: jax.random.normal(k, (NOISE_DIM,)))(sub)
         prop = self.spec.task.proprio(scene, info["last_action"], grasped, noise)
-        d, pix = self._pixels(d, info["pixel_u"])
+        d, pix = self._pixels(d, info["pixel_u"], mx)
         return d, {PIXELS_KEY: pix, PROP_KEY: prop.astype(jnp.float32)}, noise_key
 
     def _grasped(self, scene):
         return scene.left_pad_box & scene.right_pad_box
 
     # -- protocol ------------------------------------------------------------------------
-    def reset(self, keys, box_pose=None):
+    def reset(self, keys, box_pose=None, model_fields=None):
+        """Fresh episodes in every world. ``model_fields``: the worlds' randomized model
+        fields (default: ``self.model_fields``, captured as constants when traced; the
+        trainer passes them as an argument so its programs do not depend on the draw).
+        They stay in ``info[MODEL_KEY]``, where :meth:`step` reads them."""
         from brax.envs.base import State
 
         keys = jnp.asarray(keys)
         if keys.ndim == 1:
             keys = keys[None]
+        model_fields = self.model_fields if model_fields is None else dict(model_fields)
+        if set(model_fields) != set(self.model_fields):
+            raise ValueError(f"model_fields has {sorted(model_fields)}, this env randomizes {sorted(self.model_fields)}")
+        mx = self._model(model_fields)
         reset, q, keys_next, pixel_u, noise_key = self._reset_fields(keys, box_pose)
         d = self._apply_reset(self._make_data(), reset, q)
-        d = self._forward(d)
+        d = self._forward(d, mx)
         scene = self._scene(d)
         info = self._fresh_info(reset, q, scene, keys_next, pixel_u, noise_key, frame_rot(d.site_xmat, self.ids["tcp_site"], jnp))
-        d, obs, info["noise_key"] = self._obs(d, scene, info, self._grasped(scene))
+        info[MODEL_KEY] = model_fields
+        d, obs, info["noise_key"] = self._obs(d, scene, info, self._grasped(scene), mx)
         zeros = jnp.zeros((q.shape[0],), jnp.float32)
         return State(d, obs, zeros, zeros, self._zero_metrics(q.shape[0]), info)
 
@@ -247,6 +281,7 @@ class MJXEnv:
     def step(self, state, action):
         spec = self.spec
         info = dict(state.info)
+        mx = self._model(info[MODEL_KEY])
         d = state.pipeline_state
         action = jnp.asarray(action, jnp.float32)
         expected = (self.num_worlds, spec.action_dim)
@@ -279,7 +314,7 @@ class MJXEnv:
             grip = GripperState(jnp.zeros_like(info["gripper"].closed), jnp.full_like(info["gripper"].width_target, g.open_width))
         ctrl = jnp.concatenate([cmd.target, grip.width_target[:, None]], axis=-1).astype(d.ctrl.dtype)
         d = d.replace(ctrl=ctrl)
-        d = self._physics(d)
+        d = self._physics(d, mx)
         scene = self._scene(d)
         reward, task_info, task_metrics = spec.task.step(scene, info["task"], info["reset"])
         success = spec.task.success(scene, info["reset"])
@@ -316,12 +351,12 @@ class MJXEnv:
             truncation=(timeout & ~(success | failed)).astype(jnp.float32),
         )
         # Auto-reset finished worlds with a fresh draw.
-        d, scene, info = self._auto_reset(d, scene, info, done)
-        d, obs, info["noise_key"] = self._obs(d, scene, info, self._grasped(scene))
+        d, scene, info = self._auto_reset(d, scene, info, done, mx)
+        d, obs, info["noise_key"] = self._obs(d, scene, info, self._grasped(scene), mx)
         reward = jnp.where(jnp.isfinite(reward), reward, 0.0).astype(jnp.float32)
         return state.replace(pipeline_state=d, obs=obs, reward=reward, done=done.astype(jnp.float32), metrics=metrics, info=info)
 
-    def _start_pose(self, d, guided):
+    def _start_pose(self, d, guided, mx):
         """Position-level data of start states, without a full ``mjx.forward``.
 
         Auto-reset runs every step on every world (then keeps only the finished ones), so
@@ -342,23 +377,25 @@ class MJXEnv:
         from actionbench.tasks.panda.kinematics import quat_to_matrix
 
         if not self._fixed_camera:  # a tracking camera needs camlight: take the whole pass
-            return self._forward(d)
-        d = jax.vmap(mjx.kinematics, in_axes=(self.mx_axes, 0))(self.mx, d)
+            return self._forward(d, mx)
+        d = jax.vmap(mjx.kinematics, in_axes=(self.mx_axes, 0))(mx, d)
         cam, body = self.ids["camera"], self._cam_body
 
         def cam_frame(mx, dd):
             xmat = dd.xmat[body]
             return dd.xpos[body] + xmat @ mx.cam_pos[cam], xmat @ quat_to_matrix(mx.cam_quat[cam])
 
-        pos, mat = jax.vmap(cam_frame, in_axes=(self.mx_axes, 0))(self.mx, d)
+        pos, mat = jax.vmap(cam_frame, in_axes=(self.mx_axes, 0))(mx, d)
         g = guided.astype(d.sensordata.dtype)[:, None]
         sensors = g * self._guided_sensors[None, :]
         return d.replace(cam_xpos=d.cam_xpos.at[:, cam].set(pos), cam_xmat=d.cam_xmat.at[:, cam].set(mat.astype(d.cam_xmat.dtype)),
                          sensordata=sensors)
 
-    def _auto_reset(self, d, scene, info, done):
+    def _auto_reset(self, d, scene, info, done, mx):
+        info = dict(info)
+        model_fields = info.pop(MODEL_KEY)  # the worlds keep their model across episodes
         reset, q, keys_next, pixel_u, noise_key = self._reset_fields(info["rng"])
-        d_new = self._start_pose(self._apply_reset(d, reset, q), reset.guided)
+        d_new = self._start_pose(self._apply_reset(d, reset, q), reset.guided, mx)
         scene_new = self._scene(d_new)
         fresh = self._fresh_info(reset, q, scene_new, keys_next, pixel_u, noise_key, frame_rot(d_new.site_xmat, self.ids["tcp_site"], jnp))
         fresh["truncation"] = info["truncation"]
@@ -374,4 +411,5 @@ class MJXEnv:
         keep_rng = info["rng"]
         info = jax.tree_util.tree_map(pick, fresh, info)
         info["rng"] = jnp.where(done[:, None], keys_next, keep_rng) if keep_rng.ndim == 2 else keys_next
+        info[MODEL_KEY] = model_fields
         return d, scene, info

@@ -140,11 +140,16 @@ def randomize_model(mj_model, mx, randomizers, key, num_worlds: int):
     With no enabled model-level randomizer, ``mx`` comes back unchanged and ``in_axes``
     is all ``None`` (the unbatched model, bit-identical).
     """
+    batched = randomized_fields(mj_model, mx, randomizers, key, num_worlds)
+    return (mx.replace(**batched) if batched else mx), model_axes(mx, batched)
+
+
+def randomized_fields(mj_model, mx, randomizers, key, num_worlds: int) -> dict[str, Any]:
+    """The per-world fields of :func:`randomize_model`, in ``mx``'s dtypes, checked for
+    shape ``(num_worlds, *field.shape)``; ``{}`` with no enabled model-level randomizer."""
     import jax.numpy as jnp
 
     fields = draw_model_fields(mj_model, randomizers, key, num_worlds)
-    if not fields:
-        return mx, model_axes(mx, {})
     batched = {}
     for name, value in fields.items():
         ref = getattr(mx, name)
@@ -152,7 +157,7 @@ def randomize_model(mj_model, mx, randomizers, key, num_worlds: int):
         if value.shape != (num_worlds,) + tuple(ref.shape):
             raise ValueError(f"randomized field {name}: shape {value.shape}, expected {(num_worlds,) + tuple(ref.shape)}")
         batched[name] = value
-    return mx.replace(**batched), model_axes(mx, batched)
+    return batched
 
 
 def vmap_model(fn, axes, *rest_axes):

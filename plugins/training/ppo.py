@@ -130,8 +130,8 @@ def strip_weak_type(tree):
 class StepMetricsInInfo(Wrapper):
     """Copies each step's ``metrics`` into ``info`` so ``generate_unroll`` can collect them."""
 
-    def reset(self, rng):
-        s = self.env.reset(rng)
+    def reset(self, rng, **kwargs):
+        s = self.env.reset(rng, **kwargs)
         return s.replace(info={**s.info, STEP_METRICS: dict(s.metrics)})
 
     def step(self, state, action):
@@ -273,10 +273,10 @@ class PPOTrainer:
 
         if self.num_devices > 1:
             self._train_step = jax.pmap(self._training_step, axis_name=AXIS, donate_argnums=(1,))
-            self._reset = jax.pmap(self.env.reset, axis_name=AXIS)
+            self._reset = jax.pmap(self._env_reset, axis_name=AXIS, in_axes=(0, None))
         else:
             self._train_step = jax.jit(self._training_step, donate_argnums=(1,))
-            self._reset = jax.jit(self.env.reset)
+            self._reset = jax.jit(self._env_reset)
         self._eval = jax.jit(self._eval_unroll) if eval_env is not None else None
 
     # -- init -------------------------------------------------------------------------
@@ -407,8 +407,24 @@ class PPOTrainer:
         return new_core, loss_metrics
 
     # -- epochs -----------------------------------------------------------------------
+    # An env with model-level DR (MJXEnv) holds its worlds' randomized fields in
+    # ``model_fields``; they go into reset as an argument and stay in the state, so the
+    # compiled reset, training step and evaluation do not capture one seed's draw: the
+    # next seed (``env.set_dr_key``) runs them unchanged (see run.get_trainer).
+    @staticmethod
+    def _model_fields(env):
+        return getattr(getattr(env, "unwrapped", env), "model_fields", None)
+
+    def _env_reset(self, keys, model_fields):
+        return self.env.reset(keys) if model_fields is None else self.env.reset(keys, model_fields=model_fields)
+
     def reset_envs(self, key_envs):
-        return self._reset(key_envs if self.num_devices > 1 else key_envs[0])
+        # The training step donates the env state, model fields included: hand reset a copy
+        # so that no output forwarded from its input could take the env's own arrays along
+        # (CPU ignores donation, so only a GPU would show it).
+        fields = self._model_fields(self.env)
+        fields = None if fields is None else jax.tree_util.tree_map(jnp.copy, fields)
+        return self._reset(key_envs if self.num_devices > 1 else key_envs[0], fields)
 
     def run_epoch(self, state: TrainState, on_step: Optional[Callable[[int, float], None]] = None):
         """One training epoch (``steps_per_epoch`` training steps) from an env reset.
@@ -472,11 +488,12 @@ class PPOTrainer:
         return m
 
     # -- evaluation -------------------------------------------------------------------
-    def _eval_unroll(self, normalizer_params, policy_params, key):
+    def _eval_unroll(self, normalizer_params, policy_params, key, model_fields):
         env = self.eval_env
         n = self.cfg.num_eval_envs
         k_reset, k_act = jax.random.split(key)
-        state = env.reset(jax.random.split(k_reset, n))
+        keys = jax.random.split(k_reset, n)
+        state = env.reset(keys) if model_fields is None else env.reset(keys, model_fields=model_fields)
         policy = self.make_policy((normalizer_params, policy_params), deterministic=True)
         zeros = jnp.zeros((n,), jnp.float32)
         acc0 = {"reward": zeros, "steps": zeros, "active": jnp.ones((n,), jnp.float32),
@@ -507,7 +524,8 @@ class PPOTrainer:
         idx = int(state.epoch) if index is None else int(index)
         key = jax.random.fold_in(state.eval_key, idx)
         t = time.perf_counter()
-        acc = jax.device_get(self._eval(state.core.normalizer_params, state.core.params.policy, key))
+        acc = jax.device_get(self._eval(state.core.normalizer_params, state.core.params.policy, key,
+                                        self._model_fields(self.eval_env)))
         dt = time.perf_counter() - t
         return summarize_eval(acc, dt, self.cfg.num_eval_envs * self.cfg.eval_episode_steps)
 

@@ -85,47 +85,45 @@ def training_hash(cfg, action_space: str) -> str:
 EVAL_DR_OFFSET = 1_000_003
 
 
-def _has_model_dr(cfg) -> bool:
-    from actionbench.core.registry import get_registry
-
-    reg = get_registry()
-    return any(getattr(r, "enabled", True) and reg.get("randomizer", r.kind).level == "model" for r in cfg.randomizers)
-
-
-def _trainer_key(cfg, action_space: str, seed: int) -> tuple:
-    # Model-level randomization is drawn from the run's seed (the reference used one fixed
-    # key for every seed), and the randomized model is part of the compiled env: with
-    # model randomizers the seed is part of the key.
-    return (training_hash(cfg, action_space), action_space, seed if _has_model_dr(cfg) else None)
+def _trainer_key(cfg, action_space: str) -> tuple:
+    return (training_hash(cfg, action_space), action_space)
 
 
 def get_trainer(cfg, action_space: str, seed: int = 0):
-    """The compiled trainer for (config, action space[, seed]), built once per process.
+    """The compiled trainer for (config, action space), built once per process, with
+    the worlds of ``seed``.
 
-    Seeds are runtime inputs of the PPO state; without model-level randomizers every seed
-    of a config reuses the same envs (and render contexts) and compiled functions. With
-    them each seed gets its own randomized worlds (drawn from ``dr_key(seed)``) and the
-    evaluation env held-out ones (``dr_key(seed + EVAL_DR_OFFSET)``)."""
-    key = _trainer_key(cfg, action_space, seed)
-    if key in _TRAINERS:
-        _TRAINERS[key] = _TRAINERS.pop(key)  # most recent last
-        return _TRAINERS[key]
-    from actionbench.plugins.backends.env_spec import make_env_spec
-    from actionbench.plugins.backends.mjx_env import MJXEnv
-
-    from .ppo import PPOTrainer
-
-    while len(_TRAINERS) >= _MAX_TRAINERS:
-        _TRAINERS.pop(next(iter(_TRAINERS)))
-    c = cfg.ppo
-    spec = make_env_spec(cfg, action_space)
+    Seeds are runtime inputs: the PPO state's keys, and with model-level randomizers the
+    randomized worlds, drawn from ``dr_key(seed)`` for training and held-out ones from
+    ``dr_key(seed + EVAL_DR_OFFSET)`` for evaluation (the reference used one fixed key for
+    every seed). The worlds' fields are arguments of the compiled functions, not
+    constants in them (``MJXEnv.set_dr_key``), so every seed of a config reuses the same
+    envs (and render contexts) and compiled functions, and a new process finds them in
+    the persistent compilation cache."""
     from actionbench.plugins.randomizers.model_dr import dr_key
 
-    env = MJXEnv(spec, c.num_envs // c.num_devices, dr_key=dr_key(seed))
-    eval_env = MJXEnv(spec, c.num_eval_envs, dr_key=dr_key(seed + EVAL_DR_OFFSET))
-    trainer = PPOTrainer(env, eval_env, c)
-    trainer.spec = spec
-    _TRAINERS[key] = trainer
+    key = _trainer_key(cfg, action_space)
+    trainer = _TRAINERS.pop(key, None)
+    if trainer is None:
+        from actionbench.plugins.backends.env_spec import make_env_spec
+        from actionbench.plugins.backends.mjx_env import MJXEnv
+
+        from .ppo import PPOTrainer
+
+        while len(_TRAINERS) >= _MAX_TRAINERS:
+            _TRAINERS.pop(next(iter(_TRAINERS)))
+        c = cfg.ppo
+        spec = make_env_spec(cfg, action_space)
+        env = MJXEnv(spec, c.num_envs // c.num_devices, dr_key=dr_key(seed))
+        eval_env = MJXEnv(spec, c.num_eval_envs, dr_key=dr_key(seed + EVAL_DR_OFFSET))
+        trainer = PPOTrainer(env, eval_env, c)
+        trainer.spec = spec
+        trainer.dr_seed = seed
+    elif trainer.dr_seed != seed:
+        trainer.env.unwrapped.set_dr_key(dr_key(seed))
+        trainer.eval_env.set_dr_key(dr_key(seed + EVAL_DR_OFFSET))
+        trainer.dr_seed = seed
+    _TRAINERS[key] = trainer  # most recent last
     return trainer
 
 
