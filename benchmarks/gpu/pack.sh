@@ -1,13 +1,27 @@
 # Sourced by train.sh and train_parallel.sh: export a run's policy and pack the small
 # files of a results tree for the device tool (at most 8 files of at most 16 MiB come
-# back, so not the 5.6 MB training checkpoints or TensorBoard events).
+# back, so not the 5.6 MB training checkpoints or TensorBoard events, except the newest one
+# of a run that did not finish).
 
 export_run() {  # export_run RUN_DIR: float16 policy of the newest checkpoint -> RUN_DIR/policy.npz
   python3 -c "from actionbench.plugins.training.checkpoints import export_policy; print('exported', export_policy('$1', '$1/policy.npz'))" 2>&1 | tail -1
 }
 
-pack_results() {  # pack_results RES TAG: metrics, manifests, policies, DONE -> $OUT/results-TAG.tar.gz
+resume_kit() {  # resume_kit RES: the newest checkpoint of each unfinished run (no DONE), 12 MiB at most
+  # A run cut by the call's limit resumes from it in a later session (train.sh RESUME=...),
+  # not only on the same warm machine; two paper-size checkpoints (5.6 MB each) fit.
+  local total=0 f sz
+  (cd "$1" && for ck in $(find . -type d -name checkpoints | sort); do
+    [ -f "$(dirname "$ck")/DONE" ] && continue
+    f=$(ls "$ck"/ckpt_*.npz 2>/dev/null | sort | tail -1); [ -n "$f" ] || continue
+    sz=$(stat -c %s "$f"); [ $((total + sz)) -gt 12582912 ] && { echo "resume kit full: not packing $f" >&2; continue; }
+    total=$((total + sz)); echo "$f"
+  done)
+}
+
+pack_results() {  # pack_results RES TAG: metrics, manifests, policies, DONE (+ resume kit) -> $OUT/results-TAG.tar.gz
   mkdir -p "${OUT:-/tmp/out}"
-  (cd "$1" && tar -czf "${OUT:-/tmp/out}/results-$2.tar.gz" $(find . -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE)) \
+  (cd "$1" && tar -czf "${OUT:-/tmp/out}/results-$2.tar.gz" $(find . -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE) \
+      $(resume_kit "$1")) \
     && ls -la "${OUT:-/tmp/out}"
 }

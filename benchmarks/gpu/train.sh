@@ -11,6 +11,11 @@ source "$(dirname "$0")/pack.sh"
 EXP=${EXP:-fig-pick-sim}; STEPS=${STEPS:-5000000}; SEED=${SEED:-0}; BUDGET_S=${BUDGET_S:-540}
 SPACES=${SPACES:-"joint_velocity joint_position_increment ee_pose_increment ee_pose_velocity"}
 RES=${RES:-/tmp/results}; TAG=${TAG:-$EXP}
+# RESUME=DIR: a results tree that came back from an earlier session (carried, e.g. .resume/<exp>);
+# its unfinished runs' checkpoints are copied in (never over this machine's newer files) and resume.
+if [ -n "${RESUME:-}" ] && [ -d "$RESUME" ]; then
+  mkdir -p "$RES" && cp -rn "$RESUME"/. "$RES"/ && echo "resume from $RESUME: $(find "$RES" -name 'ckpt_*.npz' | wc -l) checkpoint(s)"
+fi
 start=$(date +%s)
 for a in $SPACES; do
   left=$(( BUDGET_S - ($(date +%s) - start) ))
