@@ -269,3 +269,15 @@ def test_auto_reset_start_pose_equals_full_forward(env_factory, experiment):
     img_full = np.asarray(jax.jit(env._pixels)(full, pixel_u, mx)[1])
     img_fast = np.asarray(jax.jit(env._pixels)(fast, pixel_u, mx)[1])
     np.testing.assert_allclose(img_fast, img_full, atol=1e-3)
+
+
+def test_solver_limit_warnings_off_buffer_overflow_warnings_on(env_factory):
+    """The iteration caps are the paper's (reached by design under contact); running out
+    of contact or constraint buffers still warns."""
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType as O
+
+    w = int(env_factory("fig-push-sim", "joint_velocity", 2, False)._base_mx.opt._impl.warn_overflow)
+    assert not w & (O.ITERATIONS | O.LS_ITERATIONS)
+    for kept in (O.NEFC, O.NJMAX_NNZ, O.BROADPHASE, O.NARROWPHASE, O.NVMAX):
+        assert w & kept, kept
+

@@ -451,7 +451,7 @@ def test_hashes_are_stable_across_added_fields():
     from actionbench.core.config import config_hash, validate_dict
     from actionbench.plugins.training.run import training_hash
 
-    root = Path(__file__).resolve().parents[1] / "docs" / "runs" / "2026-12-13" / "fig-push-sim" / "train" / "joint_velocity" / "seed0"
+    root = Path(__file__).resolve().parents[1] / "docs" / "runs" / "superseded" / "stale-mass-dr-2026-12-13" / "fig-push-sim" / "train" / "joint_velocity" / "seed0"
     m = json.loads((root / "manifest.json").read_text())
     assert "conv_dtype" not in m["config"]["ppo"]  # recorded before the field existed
     cfg = validate_dict(m["config"], str(root / "manifest.json"))

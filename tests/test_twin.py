@@ -50,6 +50,31 @@ def _twin(spec, render=False, **params):
     return TwinRobotIO(spec, TwinParams(**params), render=render)
 
 
+def test_scene_state_is_a_snapshot_not_a_view(cfg):
+    """Consecutive scenes differ where the world moved: the protocol's pushed distance is
+    the sum of the cuboid's planar steps between them (with views into MjData both scenes
+    were the same live array and every pushed distance read 0.000 m)."""
+    import mujoco
+
+    from actionbench.tasks import metrics as M
+
+    push_cfg = load_experiment("table-real-push")[0]
+    io = _twin(_spec(push_cfg, "joint_velocity"), joint_noise_std=0.0)
+    try:
+        io.reset_scene(EL.start_poses(push_cfg)[0])
+        before = io.scene_state()
+        b = io.ids["qpos_box"]
+        io.data.qpos[b:b + 2] += np.array([0.03, -0.04])  # the cuboid slides 5 cm
+        mujoco.mj_forward(io.model, io.data)
+        after = io.scene_state()
+        assert float(M.planar_step(after.box_pos, before.box_pos)) == pytest.approx(0.05, abs=1e-6)
+        for name, x in zip(after._fields, after):
+            for buf in (io.data.xpos, io.data.qpos, io.data.site_xpos, io.data.sensordata, io.data.xmat):
+                assert not np.shares_memory(np.asarray(x), buf), name
+    finally:
+        io.close()
+
+
 # ----------------------------------------------------------------------- controllers
 
 

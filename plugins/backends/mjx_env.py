@@ -31,6 +31,21 @@ MODEL_KEY = "_model_fields"
 NOISE_DIM = 15  # 7 q + 7 qdot + 1 ee height
 
 
+def _quiet_solver_limits(mx):
+    """MJX-Warp prints a line from the GPU each time a world's constraint solver stops at
+    its iteration limit. The paper's model caps it on purpose (``iterations=5``,
+    ``ls_iterations=8``: a fixed cost per step) and pushing hits the cap most steps: a
+    20M-step push run printed 15,602 such lines. Those two warnings are turned off; the
+    overflow warnings of contact and constraint buffers, which mean lost contacts, stay on."""
+    impl = getattr(mx.opt, "_impl", None)
+    if impl is None or not hasattr(impl, "warn_overflow"):
+        return mx  # the JAX implementation has no such warnings
+    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+    quiet = int(impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+    return mx.replace(opt=mx.opt.replace(_impl=impl.replace(warn_overflow=quiet)))
+
+
 class MJXEnv:
     """Batched env. ``render=False`` gives a state-only variant (tests, benchmarks)."""
 
@@ -47,7 +62,7 @@ class MJXEnv:
         self.impl = impl
         m = spec.mj_model
         self._mj = m
-        self._base_mx = mjx.put_model(m, impl=impl)
+        self._base_mx = _quiet_solver_limits(mjx.put_model(m, impl=impl))
         # Model-level DR: per-world fields from the run's key (dr_key; default: seed 0's stream),
         # vmapped with in_axes=(self.mx_axes, 0). No model randomizer: mx unchanged, axes all None.
         self.set_dr_key(seed_dr_key(0) if dr_key is None else dr_key)

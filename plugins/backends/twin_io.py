@@ -470,11 +470,16 @@ class TwinRobotIO(RobotIO):
         }
 
     def scene_state(self):
+        """The scene now, as arrays of its own: NumPy indexing of ``MjData``'s buffers
+        gives views, which the next physics step would overwrite, so the protocol loop's
+        step-to-step differences (pushed distance, the push reward's displacement) would
+        read 0 (they did, until 2026-12-13, sixth session)."""
         from .env_spec import scene_state_from
 
         d = self.data
-        return scene_state_from(d.qpos, d.qvel, d.qacc, d.site_xpos, d.site_xmat, d.xpos, d.xmat, d.sensordata,
-                                d.geom_xpos, d.cam_xpos, d.cam_xmat, self.ids, np)
+        arrays = [np.array(a) for a in (d.qpos, d.qvel, d.qacc, d.site_xpos, d.site_xmat, d.xpos, d.xmat, d.sensordata,
+                                        d.geom_xpos, d.cam_xpos, d.cam_xmat)]
+        return scene_state_from(*arrays, self.ids, np)
 
     def describe(self) -> dict:
         p = self.params
