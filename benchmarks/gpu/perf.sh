@@ -32,5 +32,8 @@ step breakdown "${BREAKDOWN_S:-200}" python3 benchmarks/ppo_step_breakdown.py --
 step throughput "${THROUGHPUT_S:-200}" python3 benchmarks/train_throughput.py $T \
   --parts ${PARTS:-ours:1024:s2d ours:1024:bf16s2d ours:4096:bf16s2d} --budget-s $(( ${THROUGHPUT_S:-200} - 10 )) \
   --playground-steps 1500000 --playground-evals 4
+# 4. (only with SEED_S=...) seed_compile.py: what seeds 1 and 2 of a randomized config cost
+#    before they train, now that they reuse seed 0's compiled trainer (~2-3 min on a GPU).
+[ -n "${SEED_S:-}" ] && step seeds "$SEED_S" python3 benchmarks/seed_compile.py $T
 tar -czf "${OUT:-/tmp/out}/results-perf.tar.gz" -C "$(dirname "$DIR")" perf && rm -rf "$DIR"
 ls -la "${OUT:-/tmp/out}"
