@@ -14,7 +14,7 @@ RES=${RES:-/tmp/sweep}; BUDGET_S=${BUDGET_S:-540}
 nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | sed 's/^/card: /'
 start=$(date +%s.%N)
 timeout -s TERM "$BUDGET_S" actionbench sweep "$EXP" --out "$RES" --set "seeds=$SEEDS" --set "ppo.num_timesteps=$STEPS" --set "ppo.num_evals=$EVALS" \
-    ${EXTRA_ARGS:-} 2>&1 | grep -v -E "^Module |linesearch|To disable the print|Warp CUDA|^   " | tr '\r' '\n' \
+    ${EXTRA_ARGS:-} 2>&1 | grep -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   " | tr '\r' '\n' \
   | grep -v -E "^\s*$" | awk '!/step\/s/ || /reward=/'
 rc=${PIPESTATUS[0]}
 echo "sweep exit $rc, $(python3 -c "import time; print(round(time.time() - $start, 1))") s in all (wall of the command)"

@@ -22,7 +22,7 @@ for a in $SPACES; do
   [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a"; continue; }
   echo "=== $EXP $a seed $SEED: $STEPS steps, ${left}s left"
   timeout $left actionbench train $EXP --action-space $a --seed $SEED --steps $STEPS --out $RES ${EXTRA_ARGS:-} 2>&1 \
-    | grep -v -E "^Module |linesearch|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
+    | grep -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
   run=$RES/$EXP/train/$a/seed$SEED
   export_run "$run"
   tail -n 3 $run/metrics.csv 2>/dev/null | cut -c1-200
