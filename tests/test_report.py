@@ -200,6 +200,10 @@ def test_training_final_table_iqm(reports):
 def test_push_training_curves_leave_out_the_zero_success_panel(reports):
     _, written = reports["fig-push-sim"]
     assert "success" in written["index.md"].read_text() and "left out" in written["index.md"].read_text()
+    # ...and show the pushed distance instead (push's measure); pick, which has a success flag, does not
+    assert "pushed distance" in written["index.md"].read_text()
+    assert "pushed_distance" in written["fig-push-sim-final.csv"].read_text()
+    assert "pushed distance" not in reports["fig-pick-sim"][1]["index.md"].read_text()
 
 
 # -- seed selection -------------------------------------------------------------------

@@ -119,6 +119,7 @@ CURVES = {
     "eval/episode_length": ("episode length", "steps"),
     "eval/floor_collision": ("floor collisions", "floor-collision steps / episode"),
     "eval/jerk_per_step": ("jerk per step", "jerk per step (rad/s³)"),
+    "eval/pushed_distance": ("pushed distance", "cuboid moved / episode (m)"),
 }
 
 # -- reading results ------------------------------------------------------------------
@@ -729,14 +730,20 @@ def final_table(rep: Report, name: str, title: str, groups: list[tuple[str, Any,
 def _curve_metrics(cfg, runs, rep: Report) -> list[str]:
     """Return, success rate and episode length; a metric with no finite value in any run is
     left out, and so is a success rate that is zero everywhere (PandaPushCuboid has no
-    success flag; the paper's push figure shows the return only)."""
+    success flag; the paper's push figure shows the return only). A task without a success
+    flag gets the pushed distance instead, its measure in the paper's tables (an addition
+    to the paper's push figure: the return alone does not say whether the cuboid moved)."""
     out = []
-    for m in ("eval/episode_reward", "eval/episode_success", "eval/episode_length"):
-        vals = np.concatenate([r.metrics[m] for rs in runs.values() for r in rs])
+    no_success = False
+    for m in ("eval/episode_reward", "eval/episode_success", "eval/episode_length", "eval/pushed_distance"):
+        if m == "eval/pushed_distance" and not no_success:
+            continue
+        vals = np.concatenate([r.metrics.get(m, np.full(len(r.steps), np.nan)) for rs in runs.values() for r in rs])
         finite = vals[~np.isnan(vals)]
         if not finite.size:
             rep.notes.append(f"{CURVES[m][0]}: no finite value of {m} in any run; panel left out")
         elif m == "eval/episode_success" and not np.any(finite):
+            no_success = True
             rep.notes.append(f"{CURVES[m][0]}: {m} is 0 in every evaluation of every run (no success flag?); panel left out")
         else:
             out.append(m)
