@@ -32,6 +32,10 @@ def _fmt(v):
     return str(v)
 
 
+#: PPO overrides of the benchmarks' ``--tiny`` CPU checks: a batch a few envs can fill
+TINY_PPO = ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]
+
+
 def time_calls(fn, n: int, warmup: int) -> tuple[float, float]:
     """(seconds of the ``warmup`` untimed calls, compile included; mean seconds per call
     over ``n`` timed calls), each call waited for with ``jax.block_until_ready``."""

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     configure_jax()
     import jax
 
-    from _common import save, table, time_calls
+    from _common import TINY_PPO, save, table, time_calls
     from actionbench.core.experiments import load_experiment
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.env_spec import make_env_spec
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     n = 4 if a.tiny else a.envs
     ov = [f"ppo.num_envs={n}", f"ppo.num_eval_envs={n}", "ppo.num_evals=2"]
     if a.tiny:
-        ov += ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]
+        ov += TINY_PPO
         a.steps, a.warmup = 1, 1
     elif (256 * 8) % n:
         ov += ["ppo.batch_size=512"]

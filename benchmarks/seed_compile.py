@@ -30,10 +30,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import device_name, save, table  # noqa: E402
+from _common import TINY_PPO, device_name, save, table  # noqa: E402
 
-TINY = ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2",
-        "ppo.num_evals=4", "ppo.eval_episode_steps=10"]
+TINY = TINY_PPO + ["ppo.num_evals=4", "ppo.eval_episode_steps=10"]
 
 
 def main(argv=None) -> int:

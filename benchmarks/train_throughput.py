@@ -98,7 +98,9 @@ def child_ours(a) -> None:
     n = a.envs
     ov = [f"ppo.num_envs={n}", f"ppo.num_eval_envs={n}"]
     if a.tiny:
-        ov += ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]
+        from _common import TINY_PPO
+
+        ov += TINY_PPO
     else:
         bs = 256 if (256 * 8) % n == 0 else 512
         ov += [f"ppo.batch_size={bs}"]

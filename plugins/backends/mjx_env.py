@@ -110,7 +110,7 @@ class MJXEnv:
         from actionbench.plugins.randomizers.model_dr import model_axes, randomized_fields
 
         self.model_fields = randomized_fields(self._mj, self._base_mx, self.spec.randomizers, dr_key, self.num_worlds)
-        self.mx = self._base_mx.replace(**self.model_fields) if self.model_fields else self._base_mx
+        self.mx = self._model(self.model_fields)
         self.mx_axes = model_axes(self._base_mx, self.model_fields)
 
     def _reset_jit(self, keys, box_pose=None):

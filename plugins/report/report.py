@@ -738,7 +738,7 @@ def _curve_metrics(cfg, runs, rep: Report) -> list[str]:
     for m in ("eval/episode_reward", "eval/episode_success", "eval/episode_length", "eval/pushed_distance"):
         if m == "eval/pushed_distance" and not no_success:
             continue
-        vals = np.concatenate([r.metrics.get(m, np.full(len(r.steps), np.nan)) for rs in runs.values() for r in rs])
+        vals = np.concatenate([r.metrics[m] for rs in runs.values() for r in rs])
         finite = vals[~np.isnan(vals)]
         if not finite.size:
             rep.notes.append(f"{CURVES[m][0]}: no finite value of {m} in any run; panel left out")

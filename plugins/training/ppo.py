@@ -415,8 +415,14 @@ class PPOTrainer:
     def _model_fields(env):
         return getattr(getattr(env, "unwrapped", env), "model_fields", None)
 
+    @staticmethod
+    def _reset_with(env, keys, model_fields):
+        """``env.reset`` with the worlds' fields when the env has them (a plain brax env
+        takes only keys)."""
+        return env.reset(keys) if model_fields is None else env.reset(keys, model_fields=model_fields)
+
     def _env_reset(self, keys, model_fields):
-        return self.env.reset(keys) if model_fields is None else self.env.reset(keys, model_fields=model_fields)
+        return self._reset_with(self.env, keys, model_fields)
 
     def reset_envs(self, key_envs):
         # The training step donates the env state, model fields included: hand reset a copy
@@ -492,8 +498,7 @@ class PPOTrainer:
         env = self.eval_env
         n = self.cfg.num_eval_envs
         k_reset, k_act = jax.random.split(key)
-        keys = jax.random.split(k_reset, n)
-        state = env.reset(keys) if model_fields is None else env.reset(keys, model_fields=model_fields)
+        state = self._reset_with(env, jax.random.split(k_reset, n), model_fields)
         policy = self.make_policy((normalizer_params, policy_params), deterministic=True)
         zeros = jnp.zeros((n,), jnp.float32)
         acc0 = {"reward": zeros, "steps": zeros, "active": jnp.ones((n,), jnp.float32),
