@@ -10,6 +10,7 @@
 #   3. train_throughput.py PARTS (default: the space-to-depth variants at 1024 and 4096
 #      envs; add playground:1024 for the ratio, ~135 s) (THROUGHPUT_S, default 200 s).
 #   PARTS="ours:1024:s2d ours:1024:bf16s2d playground:1024" THROUGHPUT_S=330 bash benchmarks/gpu/perf.sh
+# PERF_STEPS="encoders throughput seeds" runs only the steps named (default: all; seeds also needs SEED_S).
 # TINY=1 runs each step's --tiny CPU check instead (ABENV=/dev/null to skip /tmp/abenv).
 set -uo pipefail
 source "${ABENV:-/tmp/abenv}"
@@ -21,6 +22,7 @@ export ACTIONBENCH_BENCH_OUT=$DIR
 nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | sed 's/^/card: /' | tee "$DIR/card.txt"
 step() {  # step NAME LIMIT_S CMD...: run, keep the filtered log, print its tail
   local name=$1 lim=$2; shift 2
+  [[ " ${PERF_STEPS:-encoders breakdown throughput seeds} " == *" $name "* ]] || { echo "--- $name: skipped (PERF_STEPS)"; return; }
   echo "--- $name (up to $lim s): $*"
   timeout -s TERM "$lim" "$@" 2>&1 | grep -v -E "^Module |linesearch|solver iterations|Warp CUDA|To disable|^   " \
     | tr '\r' '\n' > "$DIR/$name.log"
