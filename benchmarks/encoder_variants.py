@@ -19,10 +19,10 @@ for these variants of the same networks and parameters:
 
 - ``float32``: brax's vision networks as they are (the paper's setting);
 - ``bfloat16``: ``ppo.conv_dtype=bfloat16`` (bf16 convolutions, float32 parameters);
-- ``s2d-float32`` / ``s2d-bfloat16``: with ``ppo.conv1_space_to_depth=true``, the first
-  convolution (8x8, stride 4, SAME, 3 input channels: a shape tensor cores handle badly)
-  computed as an equivalent 2x2 stride-1 convolution on the space-to-depth rearranged
-  image (4x4 blocks, 48 channels; ``plugins/training/encoders.py``). Exact up to the order
+- ``s2d-float32`` / ``s2d-bfloat16``: with ``ppo.conv1_space_to_depth=true``, the strided
+  convolutions (8x8, stride 4, SAME, 3 input channels: a shape tensor cores handle badly;
+  and 4x4, stride 2) computed as equivalent 2x2 stride-1 convolutions on space-to-depth
+  rearranged inputs (4x4 blocks of 48 channels, 2x2 blocks of 128; ``plugins/training/encoders.py``). Exact up to the order
   of the sums: the outputs are compared with the unmodified networks on every run
   (``max |diff|`` column) and the run fails above 1e-3 for ``s2d-float32``.
 

@@ -9,7 +9,10 @@ displacement, its largest single step, its episode length and where the cuboid i
 the training evaluation's kind of starts (random draws of the initial-state distribution,
 held-out DR worlds) with the policy run deterministically. It was written when the push
 records' means (2e-11 to 7e-5 m per episode, read at first as metres because they were cut
-to eight characters) looked at odds with protocol trials (0.000 m); they agree.
+to eight characters) looked at odds with protocol trials (0.000 m); they agree. It also
+prints each world's net planar displacement (start to end of its episode): the pushed
+distance is a path length (the paper's "aggregate displacement"), so a cuboid shaken back
+and forth adds to it without going anywhere, and the ratio of the two tells them apart.
 Saves JSON under benchmarks/results/.
 """
 
@@ -52,6 +55,8 @@ def main(argv=None) -> int:
     n = a.worlds
     env = MJXEnv(spec, n, render=True, dr_key=dr_key(a.seed + EVAL_DR_OFFSET))  # the trainer's held-out eval worlds
     st = env._reset_jit(jax.random.split(jax.random.PRNGKey(a.seed), n))
+    start = np.asarray(env._scene(st.pipeline_state).box_pos)[:, :2].copy()
+    end = start.copy()  # each world's cuboid where its first episode ends (the env resets it then)
     total, biggest, steps = np.zeros(n), np.zeros(n), np.zeros(n, int)
     diverged = np.zeros(n)
     active = np.ones(n, bool)
@@ -63,22 +68,30 @@ def main(argv=None) -> int:
         biggest = np.maximum(biggest, step)
         diverged += np.where(active, np.asarray(st.metrics["physics_diverged"]), 0.0)
         steps += active
-        active &= ~(np.asarray(st.done) > 0)
+        done = np.asarray(st.done) > 0
+        # a world that ends is reset inside the step, so its end position is the one before
+        if (active & ~done).any():
+            now = np.asarray(env._scene(st.pipeline_state).box_pos)[:, :2]
+            end = np.where((active & ~done)[:, None], now, end)
+        active &= ~done
     print(f"{a.action_space}: {n} worlds, {a.steps} steps on {device_name()}")
     print(f"pushed distance per world (m): mean {total.mean():.4f}, median {np.median(total):.4f}, max {total.max():.4f}")
     print(f"largest single step (m): max {biggest.max():.4f}; worlds with a step > 5 cm: {int((biggest > 0.05).sum())}")
     print(f"episode length: mean {steps.mean():.1f}; diverged worlds: {int(diverged.sum())}")
+    net = np.linalg.norm(end - start, axis=1)
+    print(f"net displacement per world (m, start to end of its episode): mean {net.mean():.4f}, median {np.median(net):.4f}, "
+          f"max {net.max():.4f}; path / net: {total.sum() / max(net.sum(), 1e-12):.1f}")
     for cut in (0.01, 0.1, 1.0):
         print(f"worlds with > {cut:g} m: {int((total > cut).sum())}, holding {total[total > cut].sum() / max(total.sum(), 1e-12):.1%} of the total")
     box = np.asarray(env._scene(st.pipeline_state).box_pos)
     worst = np.argsort(-total)[:5]
-    print("largest worlds (index: distance m, largest step m, steps, cuboid position now):")
+    print("largest worlds (index: distance m, net displacement m, largest step m, steps, cuboid position now):")
     for i in worst:
-        print(f"  {i}: {total[i]:.4f}, {biggest[i]:.4f}, {steps[i]}, {np.round(box[i], 3).tolist()}")
+        print(f"  {i}: {total[i]:.4f}, {net[i]:.4f}, {biggest[i]:.4f}, {steps[i]}, {np.round(box[i], 3).tolist()}")
     path = save(f"pushed_distance_probe-{a.action_space}", {
         "device": device_name(), "action_space": a.action_space, "worlds": n, "steps": a.steps, "policy": str(run.checkpoint),
         "per_world_distance_m": total.tolist(), "per_world_largest_step_m": biggest.tolist(),
-        "per_world_steps": steps.tolist(), "diverged_worlds": int(diverged.sum()),
+        "per_world_steps": steps.tolist(), "diverged_worlds": int(diverged.sum()), "per_world_net_displacement_m": net.tolist(),
         "final_box_pos": box.tolist()})
     print("saved", path)
     return 0

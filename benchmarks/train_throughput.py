@@ -13,8 +13,8 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   steps (compile) then ``--train-steps`` timed ones; env steps/s = timed env steps /
   timed wall time. No evaluation env is built. ``ours:N:bf16``: the same with
   ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option);
-  ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, first
-  convolution on space-to-depth blocks); ``ours:N:bf16s2d``: both.
+  ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, the two
+  strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both.
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to

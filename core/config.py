@@ -92,9 +92,9 @@ class PPOConfig(Section):
     )
     conv1_space_to_depth: bool = Field(
         False,
-        description="Compute each encoder's first convolution (8x8, stride 4) as the equivalent 2x2 stride-1 "
-        "convolution on 4x4 space-to-depth blocks: the same function up to the order of the sums, a speed "
-        "option (plugins/training/encoders.py).",
+        description="Compute each encoder's strided convolutions (NatureCNN's 8x8 stride 4 and 4x4 stride 2) "
+        "as the equivalent 2x2 stride-1 convolutions on 4x4 and 2x2 space-to-depth blocks: the same function up "
+        "to the order of the sums, a speed option (plugins/training/encoders.py).",
     )
 
     @model_validator(mode="after")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 from pathlib import Path
 
 import pytest
@@ -63,6 +65,53 @@ def test_scripted_pick_resumes_without_redoing(tmp_path, pick):
     # finished: a rerun runs nothing
     evaluate_run(cfg, path, run, backend, tmp_path, eps)
     assert backend.asked == [[0, 1], [1]]
+    # finished with fewer trials than a later request (an earlier --episodes 2): only the new one runs
+    evaluate_run(cfg, path, run, backend, tmp_path, start_poses(cfg)[:3])
+    assert backend.asked == [[0, 1], [1], [2]]
+    assert [int(r["episode"]) for r in read_done_episodes(folder / "episodes.csv")] == [0, 1, 2]
+    assert (folder / "DONE").exists()
+
+
+def test_results_of_another_policy_are_set_aside_not_reused(tmp_path, pick):
+    """A finished evaluation folder is reused only for the same config, backend and policy
+    content: after a policy changes (here the scripted pick's params; a retrained shipped
+    checkpoint changes its sha256 the same way) the old episodes move to .superseded/ and
+    every episode is run again."""
+    from actionbench.core.registry import get_registry
+    from actionbench.plugins.report.reproduce import run_identity
+
+    cfg, path = pick
+    run = extra_runs(cfg)[0]
+    eps = start_poses(cfg)[:1]
+    backend = CountingBackend(backend_for(cfg, "twin"))
+    folder = evaluate_run(cfg, path, run, backend, tmp_path, eps)
+    assert json.loads((folder / "manifest.json").read_text())["identity"] == run_identity(cfg, run, backend)
+    evaluate_run(cfg, path, run, backend, tmp_path, eps)
+    assert backend.asked == [[0]]  # same policy: reused
+    params = get_registry().get("policy", run.policy_kind).Params(lift_height=0.19)
+    other = dataclasses.replace(run, policy_params=params)
+    evaluate_run(cfg, path, other, backend, tmp_path, eps)
+    assert backend.asked == [[0], [0]]  # another policy: run again
+    (old,) = (folder.parent / ".superseded").iterdir()
+    assert old.name.startswith(folder.name) and (old / "DONE").exists()
+    assert json.loads((folder / "manifest.json").read_text())["identity"]["policy_params"]["lift_height"] == 0.19
+
+
+def test_checkpoint_identity_is_its_content(tmp_path):
+    import shutil
+
+    from actionbench.plugins.report.reproduce import run_identity
+
+    cfg, _ = load_experiment("table-real-push")
+    runs = trained_runs(cfg, "shipped", None)[0]
+    a, b = runs[0], runs[1]
+    f = tmp_path / "p.npz"
+    shutil.copy(a.checkpoint, f)
+    backend = backend_for(cfg, "twin")
+    same = run_identity(cfg, dataclasses.replace(a, checkpoint=f), backend)
+    assert same == run_identity(cfg, a, backend)  # a copy is the same policy
+    shutil.copy(b.checkpoint, f)
+    assert run_identity(cfg, dataclasses.replace(a, checkpoint=f), backend)["policy_sha256"] != same["policy_sha256"]
 
 
 @pytest.mark.parametrize("experiment", ["table-real-pick", "table-real-push"])

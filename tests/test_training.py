@@ -249,10 +249,21 @@ def test_space_to_depth_conv_is_the_strided_conv(shape, k, s):
         space_to_depth_conv(x, jax.random.normal(kk, (5, 5, shape[-1], 7)), None, 2)
 
 
+def _jaxpr_eqns(jaxpr):
+    """Every equation of a jaxpr, those of nested jaxprs (pjit, custom_jvp, scan) included."""
+    for e in jaxpr.eqns:
+        yield e
+        for p in e.params.values():
+            for sub in p if isinstance(p, (list, tuple)) else (p,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _jaxpr_eqns(inner)
+
+
 @pytest.mark.parametrize("conv_dtype", ["float32", "bfloat16"])
 def test_space_to_depth_first_conv_is_the_same_network(conv_dtype):
-    """``ppo.conv1_space_to_depth``: brax's parameters unchanged, no stride-4 convolution
-    left in the network, outputs and gradients equal to brax's own network with the same
+    """``ppo.conv1_space_to_depth``: brax's parameters unchanged, no strided convolution
+    left in the network (NatureCNN's 8x8/4 and 4x4/2 both become 2x2 stride-1 ones), outputs and gradients equal to brax's own network with the same
     conv dtype (float32: to 1e-5; bf16: within bf16 rounding), recorded in the network
     description. Textured random pixels: the toy env's flat-coloured images are all zero
     after brax's per-image LayerNorm, which leaves the CNN without gradient in any variant."""
@@ -270,9 +281,15 @@ def test_space_to_depth_first_conv_is_the_same_network(conv_dtype):
     norm, pol, val = state.core.normalizer_params, state.core.params.policy, state.core.params.value
     s2d = trainer.ppo_network
     ref = make_networks({**trainer.netcfg, "conv1_space_to_depth": False})
-    jaxpr = str(jax.make_jaxpr(s2d.policy_network.apply)(norm, pol, obs))
-    convs = [ln for ln in jaxpr.splitlines() if "conv_general_dilated" in ln]
-    assert len(convs) == 3 and not any("window_strides=(4, 4)" in ln for ln in convs), convs
+    # (window strides, kernel shape) of every convolution the network runs; the jaxpr's
+    # equations, not its text, whose parameters sit on later lines than the primitive's name
+    convs = [(e.params["window_strides"], tuple(e.invars[1].aval.shape))
+             for e in _jaxpr_eqns(jax.make_jaxpr(s2d.policy_network.apply)(norm, pol, obs).jaxpr)
+             if e.primitive.name == "conv_general_dilated"]
+    assert convs == [((1, 1), (2, 2, 48, 32)), ((1, 1), (2, 2, 128, 64)), ((1, 1), (3, 3, 64, 64))], convs
+    plain = [e.params["window_strides"] for e in _jaxpr_eqns(jax.make_jaxpr(ref.policy_network.apply)(norm, pol, obs).jaxpr)
+             if e.primitive.name == "conv_general_dilated"]
+    assert plain == [(4, 4), (2, 2), (1, 1)], plain  # the check above can tell the two apart
     f32 = conv_dtype == "float32"
     for net in ("policy_network", "value_network"):
         p = pol if net == "policy_network" else val

@@ -158,12 +158,63 @@ def backend_for(cfg, name: Optional[str]):
     return reg.get("backend", chosen.kind)(chosen)
 
 
+def run_identity(cfg, run: PolicyRun, backend) -> dict:
+    """What an evaluation folder's episodes depend on: the config (its hash), the backend
+    and the policy's content (sha256 of the file the checkpoint policy loads, or the policy
+    plugin's params). Not the backend's ``describe()``: the real robot's facts may read
+    differently after a reconnect, and an interrupted real evaluation must resume."""
+    import hashlib
+    import json
+
+    from actionbench.core.config import config_hash
+
+    ident = {"config_hash": config_hash(cfg), "backend": backend.name, "policy": run.name}
+    if run.checkpoint is not None:
+        from actionbench.plugins.training.checkpoints import resolve_source
+
+        ident["policy_sha256"] = hashlib.sha256(resolve_source(run.checkpoint).read_bytes()).hexdigest()
+    else:
+        params = run.policy_params.model_dump(mode="json") if run.policy_params is not None else None
+        ident["policy_params"] = json.loads(json.dumps(params, sort_keys=True))
+    return ident
+
+
+def _set_aside_if_stale(folder: Path, ident: dict) -> None:
+    """Episodes in ``folder`` from another policy, config or backend (e.g. a retrained
+    policy shipped since) are not this run's: move them to ``../.superseded/`` (kept, and
+    skipped by the report, which ignores dot folders) so the run starts afresh."""
+    import json
+    import shutil
+
+    if not folder.exists():
+        return
+    try:
+        old = json.loads((folder / "manifest.json").read_text()).get("identity")
+    except (OSError, ValueError):
+        old = None
+    if old == ident:
+        return
+    dest = folder.parent / ".superseded" / f"{folder.name}-{time.strftime('%Y%m%dT%H%M%S')}"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(folder), str(dest))
+    what = "has no identity record (written by an older actionbench)" if old is None else \
+        "holds " + ", ".join(k for k in sorted(set(old) | set(ident)) if old.get(k) != ident.get(k)) + " of another run"
+    click.echo(f"note: {folder} {what}: moved to {dest}; evaluating afresh", err=True)
+
+
 def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episodes, bar=None) -> Path:
     folder = eval_dir(out_root, cfg.id, backend.name, run.name)
+    ident = run_identity(cfg, run, backend)
+    _set_aside_if_stale(folder, ident)
     if is_done(folder):
-        if bar is not None:
-            bar.update(len(episodes))
-        return folder
+        have = {int(r["episode"]) for r in read_done_episodes(folder / "episodes.csv")}
+        if all(e.index in have for e in episodes):
+            if bar is not None:
+                bar.update(len(episodes))
+            return folder
+        # finished with fewer trials than asked for now (e.g. an earlier --episodes 4):
+        # not done for this request; the trials it has are kept and the rest run below
+        (folder / "DONE").unlink()
     spec = protocol_env_spec(cfg, run.action_space, backend.name)
     ep_file = folder / "episodes.csv"
     done_rows = read_done_episodes(ep_file)
@@ -173,7 +224,7 @@ def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episode
         bar.update(len(episodes) - len(todo))
     man = manifest(cfg, cfg_path, backend=backend.describe(), policy=run.name, action_space=run.action_space,
                    seed=run.seed, checkpoint=str(run.checkpoint) if run.checkpoint else None,
-                   action_scale=spec.action_space.params.scale)
+                   action_scale=spec.action_space.params.scale, identity=ident)
     atomic_write_json(folder / "manifest.json", man)
     if todo:
         policy = make_policy(run, spec)

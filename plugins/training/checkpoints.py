@@ -194,8 +194,9 @@ def _unflatten_like(template, arrays: dict[str, np.ndarray], src, what: str, *, 
 # -- exported policies ----------------------------------------------------------------
 
 
-def _resolve_source(path: str | Path) -> Path:
-    """A checkpoint or policy file from a file, a run folder or a checkpoints folder."""
+def resolve_source(path: str | Path) -> Path:
+    """The checkpoint or policy file that :func:`load_inference_fn` loads for ``path``: the
+    file itself, or a run folder's ``policy.npz``, else its latest checkpoint."""
     p = Path(path)
     if p.is_file():
         return p
@@ -286,7 +287,7 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
 
     from .ppo import make_networks
 
-    src = _resolve_source(path)
+    src = resolve_source(path)
     flat, mean, std, meta = _load_policy_arrays(src)
     netcfg = meta["network"]
     net = make_networks(netcfg)

@@ -6,11 +6,14 @@ same files whichever is on, and the network description (``netcfg``) records whi
 
 - :func:`bf16_convs` (``ppo.conv_dtype=bfloat16``): the convolutions run in bfloat16.
   Changes the numerics (a deviation, docs/deviations.md).
-- :func:`space_to_depth_first_conv` (``ppo.conv1_space_to_depth=true``): NatureCNN's first
-  convolution (8x8, stride 4, SAME, on 3 input channels, a shape GPU convolution kernels
-  handle badly) computed as the equivalent 2x2 stride-1 convolution on the image
-  rearranged into 4x4 blocks (48 channels). The same function up to the order of the sums
-  (outputs agree to ~1e-7 in float32; ``tests/test_training.py``).
+- :func:`space_to_depth_first_conv` (``ppo.conv1_space_to_depth=true``): NatureCNN's strided
+  convolutions as stride-1 convolutions on space-to-depth blocks: the first (8x8, stride 4,
+  SAME, on 3 input channels, a shape GPU convolution kernels handle badly) as a 2x2
+  convolution on 4x4 blocks of 48 channels, and the second (4x4, stride 2, 32 channels) as
+  a 2x2 convolution on 2x2 blocks of 128 channels (the rule below picks every strided SAME
+  convolution whose kernel divides by its stride; the option's name predates noticing that
+  the second one qualifies too). The same function up to the order of the sums (outputs
+  agree to ~1e-7 in float32; ``tests/test_training.py``).
 """
 
 from __future__ import annotations
@@ -86,7 +89,7 @@ def _s2d_applies(m) -> bool:
 
 def space_to_depth_first_conv(net):
     """``net`` with every strided ``SAME`` ``linen.Conv`` whose square kernel divides by its
-    stride (in NatureCNN only the first layer) computed by :func:`space_to_depth_conv`,
+    stride (in NatureCNN the first two of its three) computed by :func:`space_to_depth_conv`,
     intercepted at call time (``flax.linen.intercept_methods``): brax's modules and
     parameters are used as they are."""
     from flax import linen
