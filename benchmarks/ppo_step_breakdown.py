@@ -1,6 +1,7 @@
 """Where one PPO training step spends its time: acting (env + policy) vs learning (SGD).
 
     python benchmarks/ppo_step_breakdown.py                         # 1024 envs, float32 and bfloat16 CNNs
+    python benchmarks/ppo_step_breakdown.py --variants float32 s2d-bfloat16   # with the space-to-depth encoders
     python benchmarks/ppo_step_breakdown.py --tiny                  # CPU check: 4 envs, tiny batch
 
 For each CNN compute dtype (``ppo.conv_dtype``) a trainer on PandaPickCuboid with the
@@ -39,11 +40,20 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+#: the trainer's config overrides per encoder variant (the names of encoder_variants.py)
+VARIANTS = {
+    "float32": ["ppo.conv_dtype=float32"],
+    "bfloat16": ["ppo.conv_dtype=bfloat16"],
+    "s2d-float32": ["ppo.conv_dtype=float32", "ppo.conv1_space_to_depth=true"],
+    "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
+}
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envs", type=int, default=1024)
-    ap.add_argument("--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16"])
+    ap.add_argument("--dtypes", "--variants", nargs="+", default=["float32", "bfloat16"], choices=list(VARIANTS),
+                    help="encoder variants (encoder_variants.py's names): conv dtype, with s2d- the space-to-depth rewrite")
     ap.add_argument("--experiment", default="fig-pick-sim")
     ap.add_argument("--action-space", default="ee_pose_increment")
     ap.add_argument("--steps", type=int, default=10, help="timed calls of each function")
@@ -78,7 +88,7 @@ def main(argv=None) -> int:
     shared = {}  # dtype-independent measurements (the env alone)
     trainers = {}
     for dtype in a.dtypes:
-        cfg_d, _ = load_experiment(a.experiment, ov + [f"ppo.conv_dtype={dtype}"])
+        cfg_d, _ = load_experiment(a.experiment, ov + VARIANTS[dtype])
         trainers[dtype] = PPOTrainer(env, None, cfg_d.ppo)
     first = trainers[a.dtypes[0]]
     per_step = first.env_step_per_training_step
@@ -158,15 +168,15 @@ def main(argv=None) -> int:
     for dtype in a.dtypes:
         r = raw[dtype]
         r["env_steps_per_s"] = per_step / r["step_s"]
-        rows.append({"conv dtype": dtype, "step ms": 1e3 * r["step_s"], "rollout ms": 1e3 * r["rollout_s"],
+        rows.append({"variant": dtype, "step ms": 1e3 * r["step_s"], "rollout ms": 1e3 * r["rollout_s"],
                      "env ms": 1e3 * shared["env_s"], "policy ms": 1e3 * r["policy_s"],
                      "other ms": 1e3 * (r["rollout_s"] - shared["env_s"] - r["policy_s"]),
                      "learn ms": 1e3 * r["learn_s"], "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
                      "env steps/s": r["env_steps_per_s"]})
-    if "float32" in raw and "bfloat16" in raw:
+    if "float32" in raw and len(raw) > 1:
         for r in rows:
-            r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["conv dtype"]]["step_s"]
-    cols = ["conv dtype", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "learn ms", "learn share",
+            r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["variant"]]["step_s"]
+    cols = ["variant", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "learn ms", "learn share",
             "env steps/s", "speed-up vs float32"]
     print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
     save_now(final=True)
