@@ -446,7 +446,12 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
         t = np.array([s[0] for s in samples])
         dq_d = np.array([s[1] for s in samples])
         dq = np.array([s[2] for s in samples])
-        assert np.max(np.abs(dq[t < 0.05])) > 0.25  # it was still moving after the last command
+        # it was still moving after the last command, as long as the velocity stayed commanded
+        # (the reads in that window, not a fixed 50 ms one: on a loaded 2-core machine the
+        # first read after the last command came later than 50 ms once, 2026-12-13)
+        commanded = (t > 0) & (np.abs(dq_d) > 1e-3)
+        assert commanded.any(), "no state was read while the velocity was still commanded"
+        assert np.max(np.abs(dq[commanded])) > 0.25
         commanded_rest = t[np.argmax((np.abs(dq_d) < 1e-3) & (t > 0))]
         measured_rest = t[np.argmax((np.abs(dq) < 0.02) & (t > 0))]
         with capsys.disabled():
