@@ -23,9 +23,15 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "start_x", "start_y", "start_yaw",
     "success", "time_to_success_s", "duration_s", "steps", "termination",
     "floor_collision_steps", "cube_collision_steps", "self_collision_steps", "robot_collisions",
-    "jerk_mean", "jerk_max", "pushed_distance_m", "pushed_distance_proxy_m",
+    "jerk_mean", "jerk_max", "pushed_distance_m", "pushed_distance_proxy_m", "net_displacement_m",
     "failed_grasps", "ik_failures", "nan_actions", "return",
 )
+
+#: episode columns added after episode tables existed: a table without one still reads (the
+#: column as NaN, "not measured"), so results written by an older actionbench stay readable.
+#: ``net_displacement_m`` (seventh session): the cuboid's planar distance from its start to
+#: where the episode ends, beside ``pushed_distance_m``, its path length, which shaking fills.
+LATER_EPISODE_COLUMNS: tuple[str, ...] = ("net_displacement_m",)
 
 #: columns of a training run's metrics.csv (one row per deterministic evaluation).
 METRIC_COLUMNS: tuple[str, ...] = (

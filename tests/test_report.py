@@ -160,7 +160,7 @@ def test_push_numbers_equal_the_episode_files(reports):
     assert len(rows) == 4
     for r in rows:
         eps = episodes_of(r["manifest"])
-        for m in ("pushed_distance_m", "pushed_distance_proxy_m", "cube_collision_steps", "jerk_mean"):
+        for m in ("pushed_distance_m", "pushed_distance_proxy_m", "net_displacement_m", "cube_collision_steps", "jerk_mean"):
             v, s = med_iqr(col(eps, m))
             assert close(float(r[f"{m}_value"]), v) and close(float(r[f"{m}_spread"]), s), (r["key"], m)
         assert r["pushed_distance_m_paper_value"] == str(S.parse_reported(cfg.reported[r["key"]]["pushed_distance_m"])[0])
@@ -244,6 +244,35 @@ def test_selection_rule_unit():
     assert select_seed({3: 100.0, 7: 100.0}, {}) == 3  # tie, no training data: the lower seed
     assert select_seed({1: 0.104, 4: 0.405}, {}) == 4  # push: the larger median distance
     assert select_seed({1: math.nan, 4: 0.0}, {}) == 4  # NaN never wins
+
+
+def test_episode_tables_from_before_net_displacement_still_read(tmp_path):
+    """An episodes.csv written before ``net_displacement_m`` existed (a later column) reads,
+    that column as NaN ("not measured"), in the report and when a reproduce resumes; a table
+    without a column that was always there is still an error naming it."""
+    from actionbench.plugins.report.reproduce import read_done_episodes
+    from actionbench.plugins.report.report import read_episodes
+
+    src = MINI / "table-real-push/eval/twin/joint_velocity-seed1/episodes.csv"
+    rows = read_csv(src)
+    old = tmp_path / "episodes.csv"
+
+    def write_without(*cols):
+        with open(old, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=[c for c in rows[0] if c not in cols], extrasaction="ignore", lineterminator="\n")
+            w.writeheader()
+            w.writerows(rows)
+
+    write_without("net_displacement_m")
+    eps = read_episodes(old)
+    assert len(eps["net_displacement_m"]) == len(rows) and np.all(np.isnan(eps["net_displacement_m"]))
+    assert np.allclose(eps["pushed_distance_m"], [float(r["pushed_distance_m"]) for r in rows])
+    assert all(r["net_displacement_m"] == "nan" for r in read_done_episodes(old))
+    write_without("pushed_distance_m")
+    with pytest.raises(ResultsError, match="pushed_distance_m"):
+        read_episodes(old)
+    with pytest.raises(ResultsError, match="pushed_distance_m"):
+        read_done_episodes(old)
 
 
 def test_real_backend_push_selects_by_the_proxy_distance(tmp_path):

@@ -139,6 +139,8 @@ def test_shipped_push_policy_runs_a_protocol_trial_on_the_twin(tmp_path):
     (row,) = read_done_episodes(folder / "episodes.csv")
     assert int(row["steps"]) > 0 and row["termination"] in ("timeout", "workspace", "out_of_bounds")
     assert float(row["pushed_distance_m"]) >= 0.0 and float(row["jerk_mean"]) > 0.0
+    # start-to-end distance never exceeds the path length (they differ when the cuboid is shaken)
+    assert 0.0 <= float(row["net_displacement_m"]) <= float(row["pushed_distance_m"]) + 1e-9
 
 
 def test_corrupted_episode_file_is_named(tmp_path, pick):
@@ -197,3 +199,4 @@ def test_sim_backend_runs_protocol_trials_with_a_shipped_policy(tmp_path, pick):
         assert float(r["start_x"]) == pytest.approx(e.box_xy[0], abs=1e-6)
         assert r["termination"] in ("success", "timeout", "out_of_bounds")
         assert 0 < int(r["steps"]) <= 150
+        assert 0.0 <= float(r["net_displacement_m"]) <= float(r["pushed_distance_m"]) + 1e-6

@@ -353,6 +353,7 @@ def test_real_code_path_on_the_twin(cfg, dx_spec):
     assert tuple(r) == EPISODE_COLUMNS
     assert r["success"], r
     assert math.isnan(r["cube_collision_steps"]) and math.isnan(r["pushed_distance_m"]) and math.isnan(r["return"])
+    assert math.isnan(r["net_displacement_m"])  # the real robot does not track the cuboid
     assert r["robot_collisions"] == 0
 
 

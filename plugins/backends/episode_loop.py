@@ -267,6 +267,7 @@ def _run_one(env_spec, io, policy, ep: EpisodeSpec, limits: ProtocolLimits, *, b
     if scene is not None:
         reset_sample = _reset_sample(task, ep, float(scene.box_pos[2]))
         task_info = task.init_info(scene)
+    box_start = None if scene is None else np.array(scene.box_pos, dtype=float)
 
     noise = np.zeros(15)
     last_action = np.zeros(adim, dtype=np.float32)
@@ -428,6 +429,7 @@ def _run_one(env_spec, io, policy, ep: EpisodeSpec, limits: ProtocolLimits, *, b
         "jerk_max": float(np.max(jerks)) if jerks else 0.0,
         "pushed_distance_m": nan if real else float(pushed),
         "pushed_distance_proxy_m": float(pushed_proxy),
+        "net_displacement_m": nan if real else float(M.planar_step(np.asarray(scene.box_pos, float), box_start)),
         "failed_grasps": int(failed_grasps),
         "ik_failures": int(ik_failures),
         "nan_actions": int(nan_actions),

@@ -37,6 +37,8 @@ def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
     keys = jnp.stack([jax.random.PRNGKey(e.seed) for e in episodes])
     pose = np.array([[e.box_xy[0], e.box_xy[1], e.box_yaw] for e in episodes], np.float32)
     st = jax.jit(env.reset)(keys, pose)
+    box_start = np.asarray(env._scene(st.pipeline_state).box_pos).copy()
+    box_end = box_start.copy()  # where each world's episode ends (a world that ends is reset inside its step)
     dt = spec.cfg.robot.ctrl_dt
     active = np.ones(n, bool)
     first_success = np.full(n, -1)
@@ -54,6 +56,7 @@ def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
             src = np.asarray(st.reward) if k == "reward" else m[k]
             sums[k] += np.where(active, src, 0.0)
         jerk_max = np.where(active, np.maximum(jerk_max, m["jerk_per_step"]), jerk_max)
+        box_end = np.where((active & ~done)[:, None], np.asarray(env._scene(st.pipeline_state).box_pos), box_end)
         steps += active
         succ = active & (m["success"] > 0)
         first_success = np.where(succ & (first_success < 0), t, first_success)
@@ -72,6 +75,7 @@ def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
             "self_collision_steps": sums["self_collision"][i], "robot_collisions": math.nan,
             "jerk_mean": sums["jerk_per_step"][i] / max(steps[i] - 1, 1), "jerk_max": jerk_max[i],
             "pushed_distance_m": sums["pushed_distance"][i], "pushed_distance_proxy_m": sums["pushed_distance_proxy"][i],
+            "net_displacement_m": float(np.linalg.norm(box_end[i, :2] - box_start[i, :2])),
             "failed_grasps": math.nan, "ik_failures": sums["ik_failure"][i], "nan_actions": sums["nan_action"][i],
             "return": sums["reward"][i],
         }

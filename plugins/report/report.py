@@ -35,7 +35,7 @@ import numpy as np
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ResultsError
 from actionbench.core.provenance import atomic_write_json, atomic_write_text, git_sha, package_versions
-from actionbench.core.results import EPISODE_COLUMNS, METRIC_COLUMNS, is_done, report_dir, trained_policy_name
+from actionbench.core.results import EPISODE_COLUMNS, LATER_EPISODE_COLUMNS, METRIC_COLUMNS, is_done, report_dir, trained_policy_name
 
 from . import stats as S
 from .tables import Cell, Column, Table, write_table, to_markdown
@@ -99,6 +99,7 @@ METRICS: dict[str, MetricSpec] = {
     "jerk_max": MetricSpec("Max jerk (rad/s³)", S.MEDIAN_IQR, 2),
     "pushed_distance_m": MetricSpec("Distance (m)", S.MEDIAN_IQR, 3, higher_is_better=True),
     "pushed_distance_proxy_m": MetricSpec("Distance, EE proxy (m)", S.MEDIAN_IQR, 3, higher_is_better=True),
+    "net_displacement_m": MetricSpec("Net displacement (m)", S.MEDIAN_IQR, 3, higher_is_better=True),
     "failed_grasps": MetricSpec("Failed grasps", S.MEDIAN_IQR, 1),
     "ik_failures": MetricSpec("IK failures", S.MEDIAN_IQR, 1),
     "nan_actions": MetricSpec("NaN actions", S.MEDIAN_IQR, 1),
@@ -168,9 +169,11 @@ def _parse_float(path: Path, line: int, column: str, raw: str) -> float:
 def read_episodes(path: Path) -> dict[str, Any]:
     """episodes.csv -> {column: array} (text columns as lists, ``success`` as 0/1 floats)."""
     path = Path(path)
-    header, body = _read_csv(path, EPISODE_COLUMNS, "episode table")
+    required = tuple(c for c in EPISODE_COLUMNS if c not in LATER_EPISODE_COLUMNS)
+    header, body = _read_csv(path, required, "episode table")
     idx = {c: header.index(c) for c in header}
-    out: dict[str, Any] = {}
+    # a column added later that this (older) table lacks reads as "not measured"
+    out: dict[str, Any] = {c: np.full(len(body), math.nan) for c in LATER_EPISODE_COLUMNS if c not in header}
     for c in header:
         col = [r[idx[c]] for r in body]
         if c in _TEXT_COLUMNS:
@@ -527,6 +530,9 @@ def real_tables(rep: Report, backend: str, rows: list[RowResult]) -> list[Table]
     if "pushed_distance_m" in metrics:
         notes.append("The paper's real-robot distance is the end-effector displacement proxy (reference-code-facts §8.4); "
                      "the twin reports the true block distance and the proxy side by side.")
+    if "net_displacement_m" in metrics:
+        notes.append("Distance is the cuboid's path length (the paper's aggregate displacement: shaking adds to it); "
+                     "net displacement is how far it ends from where it started (not in the paper; not measured on the real robot).")
     notes += list(dict.fromkeys(rep.notes))  # what loading found: rows not evaluated, other config hashes, ...
     main = Table(cfg.id, f"{cfg.title} ({task}, {backend}) — paper vs reproduced", cols, trows, rep.hash, rep.manifest_text, notes)
 

@@ -24,7 +24,7 @@ from actionbench.core.errors import ActionbenchError, ResultsError
 from actionbench.core.experiments import load_experiment
 from actionbench.core.provenance import atomic_write_json, atomic_write_text, manifest
 from actionbench.core.registry import get_registry
-from actionbench.core.results import EPISODE_COLUMNS, eval_dir, is_done, train_dir, trained_policy_name
+from actionbench.core.results import EPISODE_COLUMNS, LATER_EPISODE_COLUMNS, eval_dir, is_done, train_dir, trained_policy_name
 
 
 @dataclass
@@ -98,9 +98,11 @@ def read_done_episodes(path: Path) -> list[dict]:
         return []
     text = path.read_text()
     rows = list(csv.DictReader(io.StringIO(text)))
-    if rows and set(rows[0]) != set(EPISODE_COLUMNS):
+    required = set(EPISODE_COLUMNS) - set(LATER_EPISODE_COLUMNS)
+    if rows and not required <= set(rows[0]) <= set(EPISODE_COLUMNS):
         raise ResultsError(f"{path}: columns {sorted(set(rows[0]) ^ set(EPISODE_COLUMNS))} differ from the episode schema")
-    return rows
+    # a column added later that these (older) rows lack: not measured then
+    return [{**{c: "nan" for c in LATER_EPISODE_COLUMNS}, **r} for r in rows]
 
 
 def write_episodes(path: Path, rows: list[dict]) -> None:

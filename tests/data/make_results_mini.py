@@ -114,6 +114,7 @@ def episode_row(cfg, policy, space, seed, i, success, t, jerk, dist, proxy, coll
         "termination": "success" if success else "timeout", "floor_collision_steps": int(rng.integers(0, 3)),
         "cube_collision_steps": coll, "self_collision_steps": 0, "robot_collisions": 0,
         "jerk_mean": g(jerk), "jerk_max": g(jerk * 3.1), "pushed_distance_m": g(dist), "pushed_distance_proxy_m": g(proxy),
+        "net_displacement_m": g(0.6 * dist),  # no rng draw: the other columns stay as they were
         "failed_grasps": int(rng.integers(0, 3)), "ik_failures": int(rng.integers(0, 2)) if space.startswith("ee_") else 0,
         "nan_actions": 0, "return": g(100 * success + rng.normal(0, 5)),
     }
