@@ -166,7 +166,6 @@ def run_identity(cfg, run: PolicyRun, backend) -> dict:
     plugin's params). Not the backend's ``describe()``: the real robot's facts may read
     differently after a reconnect, and an interrupted real evaluation must resume."""
     import hashlib
-    import json
 
     from actionbench.core.config import config_hash
 
@@ -176,8 +175,8 @@ def run_identity(cfg, run: PolicyRun, backend) -> dict:
 
         ident["policy_sha256"] = hashlib.sha256(resolve_source(run.checkpoint).read_bytes()).hexdigest()
     else:
-        params = run.policy_params.model_dump(mode="json") if run.policy_params is not None else None
-        ident["policy_params"] = json.loads(json.dumps(params, sort_keys=True))
+        # JSON-mode dump: the same values a manifest read back from disk holds
+        ident["policy_params"] = run.policy_params.model_dump(mode="json") if run.policy_params is not None else None
     return ident
 
 
@@ -208,22 +207,19 @@ def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episode
     folder = eval_dir(out_root, cfg.id, backend.name, run.name)
     ident = run_identity(cfg, run, backend)
     _set_aside_if_stale(folder, ident)
-    if is_done(folder):
-        have = {int(r["episode"]) for r in read_done_episodes(folder / "episodes.csv")}
-        if all(e.index in have for e in episodes):
-            if bar is not None:
-                bar.update(len(episodes))
-            return folder
-        # finished with fewer trials than asked for now (e.g. an earlier --episodes 4):
-        # not done for this request; the trials it has are kept and the rest run below
-        (folder / "DONE").unlink()
-    spec = protocol_env_spec(cfg, run.action_space, backend.name)
     ep_file = folder / "episodes.csv"
     done_rows = read_done_episodes(ep_file)
     done_idx = {int(r["episode"]) for r in done_rows}
     todo = [e for e in episodes if e.index not in done_idx]
     if bar is not None:
         bar.update(len(episodes) - len(todo))
+    if is_done(folder):
+        if not todo:
+            return folder
+        # finished with fewer trials than asked for now (e.g. an earlier --episodes 4):
+        # not done for this request; the trials it has are kept and the rest run below
+        (folder / "DONE").unlink()
+    spec = protocol_env_spec(cfg, run.action_space, backend.name)
     man = manifest(cfg, cfg_path, backend=backend.describe(), policy=run.name, action_space=run.action_space,
                    seed=run.seed, checkpoint=str(run.checkpoint) if run.checkpoint else None,
                    action_scale=spec.action_space.params.scale, identity=ident)
