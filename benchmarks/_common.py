@@ -32,6 +32,15 @@ def _fmt(v):
     return str(v)
 
 
+#: config overrides of the encoders' opt-in speed options, by the names encoder_variants.py
+#: prints (float32 is the paper's setting, no override)
+ENCODER_VARIANTS = {
+    "float32": [],
+    "bfloat16": ["ppo.conv_dtype=bfloat16"],
+    "s2d-float32": ["ppo.conv1_space_to_depth=true"],
+    "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
+}
+
 #: PPO overrides of the benchmarks' ``--tiny`` CPU checks: a batch a few envs can fill
 TINY_PPO = ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]
 

@@ -40,13 +40,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-#: the trainer's config overrides per encoder variant (the names of encoder_variants.py)
-VARIANTS = {
-    "float32": ["ppo.conv_dtype=float32"],
-    "bfloat16": ["ppo.conv_dtype=bfloat16"],
-    "s2d-float32": ["ppo.conv_dtype=float32", "ppo.conv1_space_to_depth=true"],
-    "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
-}
+from _common import ENCODER_VARIANTS as VARIANTS  # noqa: E402
 
 
 def main(argv=None) -> int:

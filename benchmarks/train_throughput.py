@@ -45,9 +45,11 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 NAME = "train_throughput"
-# ours:N:<variant> parts: the paper's setting with one opt-in option changed
-VARIANTS = {"bf16": ["ppo.conv_dtype=bfloat16"], "s2d": ["ppo.conv1_space_to_depth=true"],
-            "bf16s2d": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"]}
+from _common import ENCODER_VARIANTS  # noqa: E402
+
+# ours:N:<variant> parts: the paper's setting with the opt-in encoder options named
+VARIANTS = {"bf16": ENCODER_VARIANTS["bfloat16"], "s2d": ENCODER_VARIANTS["s2d-float32"],
+            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 
