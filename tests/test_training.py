@@ -211,9 +211,10 @@ def test_bfloat16_convolutions_train_in_mixed_precision():
     state = trainer.init(seed=0)
     obs = ToyEnv(n, size=8).reset(jax.random.split(jax.random.PRNGKey(1), n)).obs
     apply = trainer.ppo_network.policy_network.apply
-    jaxpr = str(jax.make_jaxpr(apply)(state.core.normalizer_params, state.core.params.policy, obs))
-    convs = [ln for ln in jaxpr.splitlines() if "conv_general_dilated" in ln]
-    assert len(convs) == 3 and all("bf16[" in ln for ln in convs), convs
+    convs = [e for e in _jaxpr_eqns(jax.make_jaxpr(apply)(state.core.normalizer_params, state.core.params.policy, obs).jaxpr)
+             if e.primitive.name == "conv_general_dilated"]
+    dtypes = [[str(v.aval.dtype) for v in e.invars + e.outvars] for e in convs]  # image, kernel, output
+    assert len(convs) == 3 and all(d == ["bfloat16"] * 3 for d in dtypes), dtypes
     f32 = make_networks({**trainer.netcfg, "conv_dtype": "float32"}).policy_network.apply
     a = apply(state.core.normalizer_params, state.core.params.policy, obs)
     b = f32(state.core.normalizer_params, state.core.params.policy, obs)
