@@ -4,7 +4,8 @@
     python benchmarks/ppo_step_breakdown.py --variants float32 s2d-bfloat16   # with the space-to-depth encoders
     python benchmarks/ppo_step_breakdown.py --tiny                  # CPU check: 4 envs, tiny batch
 
-For each CNN compute dtype (``ppo.conv_dtype``) a trainer on PandaPickCuboid with the
+For each encoder variant (``--variants``: the CNN compute dtype ``ppo.conv_dtype``, with
+``s2d-`` also ``ppo.conv1_space_to_depth``) a trainer on PandaPickCuboid with the
 paper's hyper-parameters (``fig-pick-sim``, dx) is built on one shared env and three jitted
 functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in this order
 (the comparison that counts first, so a call cut short still has it):
