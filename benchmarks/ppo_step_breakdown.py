@@ -18,13 +18,18 @@ functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in
   unrolls of ``unroll_length`` env steps with policy inference);
 - ``policy``: the policy alone, the same number of calls on the batch of ``num_envs``
   observations (stochastic sampling, as in the rollout; each call's input depends on the
-  last call's output so XLA cannot hoist it out of the loop).
+  last call's output so XLA cannot hoist it out of the loop);
+- ``act``: env and policy together, the rollout's loop without its storage: each step the
+  policy acts on the env's observation and the env steps, nothing kept but the rewards'
+  sum (``rollout - act`` is the cost of storing the transitions and the unroll's
+  bookkeeping).
 
 Once, independent of the dtype, after those: ``env``: the env alone, the same number of
 ``env.step`` calls with uniform random actions, nothing stored. ``rollout - env - policy``
-is what the rollout adds on top (storing transitions, the unroll's bookkeeping), printed as
-``other``; approximate, because the env's cost depends on its state (contacts, solver
-iterations) and random actions are not the policy's.
+is what the rollout adds on top, printed as ``other`` and split into ``store`` (``rollout -
+act``: storing transitions, the unroll's bookkeeping) and ``coupling`` (``act - env -
+policy``: the policy's actions instead of random ones, which changes contacts and solver
+iterations, plus whatever the two cost together beyond their sum).
 
 Printed as a table (ms per training step, env steps/s of the whole step) and saved as
 ``benchmarks/results/ppo_step_breakdown-<card>.json`` after every measurement (a run cut
@@ -140,12 +145,31 @@ def main(argv=None) -> int:
 
         return f
 
+    def act_only(tr):
+        import jax.numpy as jnp
+
+        @jax.jit
+        def f(core, state, key):
+            policy = tr.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+
+            def body(carry, _):
+                st, k = carry
+                k, k_act = jax.random.split(k)
+                act, _ = policy(st.obs, k_act)
+                st = tr.env.step(st, act)
+                return (st, k), jnp.sum(st.reward)
+
+            return jax.lax.scan(body, (state, key), (), length=calls)[1]
+
+        return f
+
     # the learning half first (where the dtype matters most), then the whole step, then acting:
     # a run cut short still has the comparison that counts (saved after every measurement)
     phases = [("learn", lambda tr: jax.jit(tr._learn), lambda f: f(core, data, key)[0].params),
               ("step", lambda tr: jax.jit(tr._training_step), lambda f: f(core, env_state, key)[0].params),
               ("rollout", lambda tr: jax.jit(tr._rollout), lambda f: f(core, env_state, key)[1].reward),
-              ("policy", policy_only, lambda f: f(core, env_state.obs, key))]
+              ("policy", policy_only, lambda f: f(core, env_state.obs, key)),
+              ("act", act_only, lambda f: f(core, env_state, key))]
     for phase, build, call in phases:
         for dtype in a.dtypes:
             fn = build(trainers[dtype])
@@ -166,12 +190,14 @@ def main(argv=None) -> int:
         rows.append({"variant": dtype, "step ms": 1e3 * r["step_s"], "rollout ms": 1e3 * r["rollout_s"],
                      "env ms": 1e3 * shared["env_s"], "policy ms": 1e3 * r["policy_s"],
                      "other ms": 1e3 * (r["rollout_s"] - shared["env_s"] - r["policy_s"]),
+                     "store ms": 1e3 * (r["rollout_s"] - r["act_s"]),
+                     "coupling ms": 1e3 * (r["act_s"] - shared["env_s"] - r["policy_s"]),
                      "learn ms": 1e3 * r["learn_s"], "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
                      "env steps/s": r["env_steps_per_s"]})
     if "float32" in raw and len(raw) > 1:
         for r in rows:
             r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["variant"]]["step_s"]
-    cols = ["variant", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "learn ms", "learn share",
+    cols = ["variant", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "store ms", "coupling ms", "learn ms", "learn share",
             "env steps/s", "speed-up vs float32"]
     print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
     save_now(final=True)
