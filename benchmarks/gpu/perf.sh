@@ -5,8 +5,8 @@
 # its limit; the device tool returns at most 8 files):
 #   1. encoder_variants.py: the encoders' value+grad on a minibatch and the policy pass,
 #      float32 / bfloat16 / space-to-depth strided convs (ENC_S, default 120 s);
-#   2. ppo_step_breakdown.py: one training step = env + policy + other (rollout) + learn,
-#      float32 and bfloat16 + space-to-depth (BREAKDOWN_VARIANTS; BREAKDOWN_S, default 200 s);
+#   2. ppo_step_breakdown.py: one training step = env + policy + store + coupling (rollout) + learn (shift in it),
+#      float32 and bfloat16 + space-to-depth (BREAKDOWN_VARIANTS; BREAKDOWN_S, default 260 s);
 #   3. train_throughput.py PARTS (default: the space-to-depth variants at 1024 and 4096
 #      envs; add playground:1024 for the ratio, ~135 s) (THROUGHPUT_S, default 200 s).
 #   PARTS="ours:1024:s2d ours:1024:bf16s2d playground:1024" THROUGHPUT_S=330 bash benchmarks/gpu/perf.sh
@@ -33,7 +33,7 @@ step() {  # step NAME LIMIT_S CMD...: run, keep the filtered log, print its tail
   tail -14 "$DIR/$name.log"
 }
 step encoders "${ENC_S:-120}" python3 benchmarks/encoder_variants.py $T
-step breakdown "${BREAKDOWN_S:-200}" python3 benchmarks/ppo_step_breakdown.py --steps 8 $T --variants ${BREAKDOWN_VARIANTS:-float32 s2d-bfloat16}
+step breakdown "${BREAKDOWN_S:-260}" python3 benchmarks/ppo_step_breakdown.py --steps 8 $T --variants ${BREAKDOWN_VARIANTS:-float32 s2d-bfloat16}
 step throughput "${THROUGHPUT_S:-200}" python3 benchmarks/train_throughput.py $T \
   --parts ${PARTS:-ours:1024:s2d ours:1024:bf16s2d ours:4096:bf16s2d} --budget-s $(( ${THROUGHPUT_S:-200} - 10 )) \
   --part-timeout "${PART_S:-150}" \
