@@ -13,7 +13,10 @@ batch of random observations, each ``--steps`` times after ``--warmup`` calls:
   (the network share of an SGD step; no PPO loss, no optimizer);
 - ``policy``: the policy forward pass alone on ``--policy-batch`` observations (one rollout
   step's inference);
-- ``augment``: the pixel shift of one minibatch (``ppo.random_translate_pixels``).
+- ``augment``: the pixel shift of one minibatch (``ppo.random_translate_pixels``, brax's
+  edge pad and crop), and ``augment_gather`` the same shift as one gather without the
+  padded copy (``ppo.shift_pixels_gather``; checked bit-identical on every run; the
+  trainer uses brax's until a GPU run says the gather is faster).
 
 for these variants of the same networks and parameters:
 
@@ -127,10 +130,16 @@ def main(argv=None) -> int:
             save_now()
     unroll = cfg.ppo.unroll_length  # the shift is drawn per sequence: B x T x H x W x C
     seqs = {k: v.reshape((-1, unroll) + v.shape[1:]) for k, v in obs.items()}
-    aug = jax.jit(lambda o: P.random_translate_pixels(o, k_aug))
-    comp, t = time_calls(lambda: aug(seqs), a.steps, a.warmup)
-    raw["augment_s"] = t
-    print(f"augment: {1e3 * t:.2f} ms per minibatch of {a.batch}", flush=True)
+    for name, fn in (("augment", P.random_translate_pixels), ("augment_gather", P.shift_pixels_gather)):
+        aug = jax.jit(lambda o, fn=fn: fn(o, k_aug))
+        comp, t = time_calls(lambda: aug(seqs), a.steps, a.warmup)
+        raw[f"{name}_s"] = t
+        print(f"{name}: {1e3 * t:.2f} ms per minibatch of {a.batch}", flush=True)
+    same = all(bool(jnp.array_equal(x, y)) for x, y in zip(jax.tree_util.tree_leaves(P.random_translate_pixels(seqs, k_aug)),
+                                                           jax.tree_util.tree_leaves(P.shift_pixels_gather(seqs, k_aug))))
+    raw["augment_gather_identical"] = same
+    if not same:
+        raise SystemExit("shift_pixels_gather differs from brax's pixel shift: not equivalent")
 
     rows = []
     f32 = raw.get("float32")
@@ -143,7 +152,8 @@ def main(argv=None) -> int:
         rows.append(row)
     cols = ["variant", "grad ms", "grad speed-up", "policy ms", "policy speed-up", "max |diff|"]
     print(f"\n{card}: grad = both encoders+heads, value and gradient, {a.batch} images; policy = forward, "
-          f"{a.policy_batch} images; augment {1e3 * raw['augment_s']:.2f} ms; {a.steps} timed calls\n" + table(rows, cols))
+          f"{a.policy_batch} images; augment {1e3 * raw['augment_s']:.2f} ms (brax) / {1e3 * raw['augment_gather_s']:.2f} ms "
+          f"(gather, identical); {a.steps} timed calls\n" + table(rows, cols))
     save_now(final=True)
     return 0
 

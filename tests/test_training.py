@@ -323,6 +323,28 @@ print(json.dumps({"steps": st.env_steps, "loss": m["training/total_loss"], "rewa
 """
 
 
+@pytest.mark.parametrize("seed", [0, 7])
+def test_gather_pixel_shift_is_brax_pixel_shift(seed):
+    """``shift_pixels_gather`` (one gather, no padded copy) returns exactly brax's
+    ``_random_translate_pixels``: two views of different sizes and channels (brax draws
+    their offsets in sorted key order), B x T sequences, proprioception untouched."""
+    from brax.training.agents.ppo.train import _random_translate_pixels as brax_shift
+
+    from actionbench.plugins.training.ppo import shift_pixels_gather
+
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(100 + seed), 3)
+    obs = {"pixels/view_1": jax.random.uniform(k1, (16, 3, 64, 64, 3)),
+           "pixels/view_0": jax.random.uniform(k2, (16, 3, 24, 40, 1)),
+           "_prop": jax.random.normal(k3, (16, 3, 5))}
+    key = jax.random.PRNGKey(seed)
+    want, got = brax_shift(obs, key), shift_pixels_gather(obs, key)
+    assert set(got) == set(want)
+    for name in want:
+        assert got[name].shape == want[name].shape and got[name].dtype == want[name].dtype
+        np.testing.assert_array_equal(np.asarray(got[name]), np.asarray(want[name]), err_msg=name)
+    assert not np.array_equal(np.asarray(want["pixels/view_1"]), np.asarray(obs["pixels/view_1"]))
+
+
 def test_multi_device_data_parallel(tmp_path):
     """pmap over 2 (fake) CPU devices: grads/normalizer pmean'ed, state stays replicated."""
     script = tmp_path / "multi.py"

@@ -116,6 +116,37 @@ def random_translate_pixels(obs, key):
     return jax.vmap(one)(obs, jax.random.split(key, b))
 
 
+def shift_pixels_gather(obs, key):
+    """:func:`random_translate_pixels` computed without materialising the padded images:
+    the same offsets from the same keys (one per sequence and view, in the sorted view
+    order brax's ``vmap`` over the observation dict sees), then one gather per view
+    that reads ``img[clip(y + oy - 4), clip(x + ox - 4)]``, which is what edge padding by
+    4 px and cropping at ``(oy, ox)`` returns. Bit-identical to brax's
+    (``tests/test_training.py``); ``benchmarks/encoder_variants.py`` times both, so the
+    trainer switches only where a GPU measurement says this one is faster."""
+    views = sorted(k for k in obs if k.startswith("pixels/"))
+    b = next(iter(obs.values())).shape[0]
+
+    def offsets(k):
+        out = []
+        for _ in views:
+            k, ks = jax.random.split(k)
+            out.append(jax.random.randint(ks, (2,), 0, 2 * PIXEL_SHIFT + 1))
+        return jnp.stack(out)
+
+    off = jax.vmap(offsets)(jax.random.split(key, b))  # B x views x 2
+    out = dict(obs)
+    for i, name in enumerate(views):
+        img = obs[name]  # B x T x H x W x C
+        h, w = img.shape[-3], img.shape[-2]
+        rows = jnp.clip(jnp.arange(h)[None] + off[:, i, :1] - PIXEL_SHIFT, 0, h - 1)  # B x H
+        cols = jnp.clip(jnp.arange(w)[None] + off[:, i, 1:] - PIXEL_SHIFT, 0, w - 1)  # B x W
+        bi = jnp.arange(b)[:, None, None]
+        # advanced indices on axes 0, 2, 3 (separated by the T slice) go first: B x H x W x T x C
+        out[name] = jnp.moveaxis(img[bi, :, rows[:, :, None], cols[:, None, :]], 3, 1)
+    return out
+
+
 def strip_weak_type(tree):
     """Give every leaf a concrete dtype (brax's ``_strip_weak_type``): a restored
     checkpoint then has exactly the avals of a fresh state and reuses the compiled step."""
