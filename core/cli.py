@@ -124,11 +124,14 @@ def config_schema(out: Path | None, builtin_only: bool) -> None:
 @click.option("--num-envs", type=int, help="Override ppo.num_envs.")
 @click.option("--steps", type=int, help="Override ppo.num_timesteps.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
-def train(id_or_file, action_space, seed, out, num_envs, steps, overrides) -> None:
+@click.option("--time-limit", "time_limit", type=float, metavar="SECONDS",
+              help="Wall-clock seconds this command may train: each run stops at the last epoch boundary that fits "
+                   "(checkpointed, not done); the same command continues it.")
+def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_limit) -> None:
     """Train brax PPO (vision) on the sim backend; resumes from the last checkpoint."""
     from actionbench.plugins.training.run import train_command
 
-    train_command(id_or_file, action_space, list(seed), out, num_envs, steps, list(overrides))
+    train_command(id_or_file, action_space, list(seed), out, num_envs, steps, list(overrides), time_limit_s=time_limit)
 
 
 @main.command("eval")

@@ -588,6 +588,34 @@ def test_resume_after_sigkill_is_bit_identical(reference_run, tmp_path):
             assert x.get(col) == y.get(col), col
 
 
+@pytest.mark.slow
+def test_time_limit_stops_at_an_epoch_boundary_and_resumes_bit_identical(reference_run, tmp_path):
+    """``--time-limit``: the first epoch of a call always runs, the next one would not fit
+    (a limit of 1 ms), so the run stops after it, checkpointed and not DONE, and seed 1
+    is not started; the same command without the limit finishes seed 0 with exactly the
+    reference run's parameters."""
+    from actionbench.core.errors import ConfigError
+    from actionbench.plugins.training.checkpoints import latest_checkpoint, read_npz
+    from actionbench.plugins.training.run import train_command
+
+    out = tmp_path / "limited"
+    with pytest.raises(ConfigError, match="--time-limit"):
+        train_command("fig-pick-sim", ACTION_SPACE, [0], out, NUM_ENVS, STEPS, TINY, time_limit_s=0)
+    r0, r1 = train_command("fig-pick-sim", ACTION_SPACE, [0, 1], out, NUM_ENVS, STEPS, TINY, time_limit_s=0.001)
+    run = Path(r0["run_dir"])
+    assert r0["stopped"] == "time_limit" and not r0["done"] and r0["epoch"] == 1
+    assert not (run / "DONE").exists() and latest_checkpoint(run / "checkpoints").name.startswith("ckpt_0001_")
+    assert len(_read_rows(run / "metrics.csv")) == 2  # initial eval + the one epoch
+    assert r1.get("not_started") and not Path(r1["run_dir"]).exists()
+
+    r = _train_in_process(out)  # the same command, no limit: resumes seed 0 and finishes it
+    assert r["done"] and r["resumed_from"].startswith("ckpt_0001_") and (run / "DONE").exists()
+    a, _ = read_npz(latest_checkpoint(Path(reference_run["run_dir"]) / "checkpoints"))
+    b, _ = read_npz(latest_checkpoint(run / "checkpoints"))
+    diff = [k for k in a if not np.array_equal(a[k], b[k])]
+    assert sorted(a) == sorted(b) and not diff, f"{len(diff)} leaves differ, e.g. {diff[:3]}"
+
+
 def test_train_config_overrides():
     from actionbench.core.errors import ConfigError
     from actionbench.plugins.training.run import resolve_train_config

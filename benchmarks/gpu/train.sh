@@ -21,7 +21,10 @@ for a in $SPACES; do
   left=$(( BUDGET_S - ($(date +%s) - start) ))
   [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a"; continue; }
   echo "=== $EXP $a seed $SEED: $STEPS steps, ${left}s left"
-  timeout $left actionbench train $EXP --action-space $a --seed $SEED --steps $STEPS --out $RES ${EXTRA_ARGS:-} 2>&1 \
+  # --time-limit stops at the last epoch boundary that fits (checkpointed, nothing of a cut
+  # epoch lost); `timeout` stays as the hard guard a few seconds later
+  timeout $left actionbench train $EXP --action-space $a --seed $SEED --steps $STEPS --out $RES \
+    --time-limit $(( left > 30 ? left - 10 : left )) ${EXTRA_ARGS:-} 2>&1 \
     | grep -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
   run=$RES/$EXP/train/$a/seed$SEED
   export_run "$run"

@@ -164,11 +164,16 @@ def _row(step: int, wall_s: float, train_m: dict, eval_m: dict) -> dict:
 
 
 def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool = True, cfg_path=None,
-                 stop_after_epochs: Optional[int] = None) -> dict:
+                 stop_after_epochs: Optional[int] = None, deadline: Optional[float] = None) -> dict:
     """Train (or resume, or skip when DONE) one run; returns a summary dict.
 
     ``stop_after_epochs``: for tests, return after this many training epochs in this
     call (checkpointing as usual) as if the process had been killed there: no DONE.
+    ``deadline`` (a ``time.perf_counter()`` value, ``--time-limit``): do not start an
+    epoch that the last one's duration (training and evaluation) says would end after
+    it; checkpoint and return instead (``stopped: "time_limit"``, no DONE), so a job
+    with a wall-clock limit loses no partial epoch. The first epoch of a call always
+    runs: there is no duration to go by yet.
     """
     from .checkpoints import (CKPT_DIR, POLICY_FILE, clean_temporaries, export_policy, latest_checkpoint, load_train_state,
                               read_meta, save_train_state)
@@ -263,7 +268,13 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
             log_row(_row(0, wall(), {}, em))
             checkpoint()
         epochs_here = 0
+        last_epoch_s = None
         while int(state.epoch) < trainer.num_epochs:
+            if deadline is not None and last_epoch_s is not None and time.perf_counter() + last_epoch_s > deadline:
+                stopped = "time_limit"
+                checkpoint(force=True)
+                break
+            t_epoch = time.perf_counter()
             base = state.env_steps
             last_n = [0]
 
@@ -280,15 +291,16 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
                             reward=f"{em.get('eval/episode_reward', float('nan')):.2f}")
             checkpoint()
             epochs_here += 1
+            last_epoch_s = time.perf_counter() - t_epoch
             if stop_after_epochs is not None and epochs_here >= stop_after_epochs and int(state.epoch) < trainer.num_epochs:
-                stopped = True
+                stopped = "stop_after_epochs"
                 break
     finally:
         bar.close()
         writer.close()
 
     summary = {
-        "run_dir": str(run_dir), "skipped": False, "done": not stopped, "resumed_from": resumed_from,
+        "run_dir": str(run_dir), "skipped": False, "done": not stopped, "stopped": stopped or None, "resumed_from": resumed_from,
         "env_steps": state.env_steps, "epoch": int(state.epoch), "wall_s": wall(), "build_s": t_build,
         "final": rows[-1] if rows else {}, "card": card,
     }
@@ -336,10 +348,18 @@ def resolve_train_config(id_or_file, num_envs=None, steps=None, overrides=()):
     return load_experiment(str(id_or_file), ov + overrides)
 
 
-def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrides) -> list[dict]:
+def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrides,
+                  time_limit_s: Optional[float] = None) -> list[dict]:
     """``actionbench train``: resolve the config with ``--num-envs``/``--steps``/``--set``,
-    then train each (action space, seed) one after another."""
+    then train each (action space, seed) one after another. ``time_limit_s``
+    (``--time-limit``): the seconds the whole command may take; each run stops at the
+    last epoch boundary that fits (checkpointed), runs not started by then are left for
+    the next call of the same command."""
     import click
+
+    if time_limit_s is not None and not float(time_limit_s) > 0:
+        raise ConfigError(f"--time-limit {time_limit_s!r}: must be a positive number of seconds")
+    deadline = None if time_limit_s is None else time.perf_counter() + float(time_limit_s)
 
     configure_jax()  # persistent compilation cache only where $ACTIONBENCH_JAX_CACHE is set
     cfg, path = resolve_train_config(id_or_file, num_envs, steps, overrides)
@@ -351,9 +371,17 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
     results = []
     for a in spaces:
         for s in seed_list:
-            r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path)
+            if deadline is not None and time.perf_counter() >= deadline and not is_done(train_dir(Path(out), cfg.id, a, s)):
+                click.echo(f"{a} seed{s}: not started, --time-limit {time_limit_s:g} s reached (the same command starts it)")
+                results.append({"run_dir": str(train_dir(Path(out), cfg.id, a, s)), "skipped": False, "done": False,
+                                "stopped": "time_limit", "not_started": True})
+                continue
+            r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path, deadline=deadline)
             f = r.get("final") or {}
-            if r.get("skipped"):
+            if r.get("stopped") == "time_limit":
+                click.echo(f"{a} seed{s}: stopped by --time-limit at {r['env_steps']} env steps (epoch {r['epoch']}, "
+                           f"checkpointed; the same command continues) -> {r['run_dir']}")
+            elif r.get("skipped"):
                 click.echo(f"{a} seed{s}: already done ({r['run_dir']})")
             else:
                 click.echo(
