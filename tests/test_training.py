@@ -590,22 +590,27 @@ def test_resume_after_sigkill_is_bit_identical(reference_run, tmp_path):
 
 @pytest.mark.slow
 def test_time_limit_stops_at_an_epoch_boundary_and_resumes_bit_identical(reference_run, tmp_path):
-    """``--time-limit``: the first epoch of a call always runs, the next one would not fit
-    (a limit of 1 ms), so the run stops after it, checkpointed and not DONE, and seed 1
-    is not started; the same command without the limit finishes seed 0 with exactly the
-    reference run's parameters."""
+    """``--time-limit``: with the deadline already passed, a run's first epoch still runs
+    (nothing to estimate the next by) and the next one does not start: the run stops
+    checkpointed and not DONE; with an epoch estimate it stops before its first epoch;
+    ``train_command`` does not start a run after the deadline; the same command without a
+    limit then finishes the run with exactly the reference run's parameters."""
     from actionbench.core.errors import ConfigError
     from actionbench.plugins.training.checkpoints import latest_checkpoint, read_npz
-    from actionbench.plugins.training.run import train_command
+    from actionbench.plugins.training.run import resolve_train_config, run_training, train_command
 
     out = tmp_path / "limited"
     with pytest.raises(ConfigError, match="--time-limit"):
         train_command("fig-pick-sim", ACTION_SPACE, [0], out, NUM_ENVS, STEPS, TINY, time_limit_s=0)
-    r0, r1 = train_command("fig-pick-sim", ACTION_SPACE, [0, 1], out, NUM_ENVS, STEPS, TINY, time_limit_s=0.001)
+    cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    r0 = run_training(cfg, ACTION_SPACE, 0, out, progress=False, deadline=time.perf_counter())
     run = Path(r0["run_dir"])
-    assert r0["stopped"] == "time_limit" and not r0["done"] and r0["epoch"] == 1
+    assert r0["stopped"] == "time_limit" and not r0["done"] and r0["epoch"] == 1 and r0["last_epoch_s"] > 0
     assert not (run / "DONE").exists() and latest_checkpoint(run / "checkpoints").name.startswith("ckpt_0001_")
     assert len(_read_rows(run / "metrics.csv")) == 2  # initial eval + the one epoch
+    again = run_training(cfg, ACTION_SPACE, 0, out, progress=False, deadline=time.perf_counter(), epoch_estimate_s=1.0)
+    assert again["stopped"] == "time_limit" and again["epoch"] == 1 and len(_read_rows(run / "metrics.csv")) == 2
+    (r1,) = train_command("fig-pick-sim", ACTION_SPACE, [1], out, NUM_ENVS, STEPS, TINY, time_limit_s=1e-9)
     assert r1.get("not_started") and not Path(r1["run_dir"]).exists()
 
     r = _train_in_process(out)  # the same command, no limit: resumes seed 0 and finishes it

@@ -164,7 +164,8 @@ def _row(step: int, wall_s: float, train_m: dict, eval_m: dict) -> dict:
 
 
 def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool = True, cfg_path=None,
-                 stop_after_epochs: Optional[int] = None, deadline: Optional[float] = None) -> dict:
+                 stop_after_epochs: Optional[int] = None, deadline: Optional[float] = None,
+                 epoch_estimate_s: Optional[float] = None) -> dict:
     """Train (or resume, or skip when DONE) one run; returns a summary dict.
 
     ``stop_after_epochs``: for tests, return after this many training epochs in this
@@ -172,8 +173,9 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
     ``deadline`` (a ``time.perf_counter()`` value, ``--time-limit``): do not start an
     epoch that the last one's duration (training and evaluation) says would end after
     it; checkpoint and return instead (``stopped: "time_limit"``, no DONE), so a job
-    with a wall-clock limit loses no partial epoch. The first epoch of a call always
-    runs: there is no duration to go by yet.
+    with a wall-clock limit loses no partial epoch. Before this call's first epoch the
+    duration to go by is ``epoch_estimate_s`` (``train_command`` passes the previous
+    run's); without one the first epoch always runs.
     """
     from .checkpoints import (CKPT_DIR, POLICY_FILE, clean_temporaries, export_policy, latest_checkpoint, load_train_state,
                               read_meta, save_train_state)
@@ -268,7 +270,7 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
             log_row(_row(0, wall(), {}, em))
             checkpoint()
         epochs_here = 0
-        last_epoch_s = None
+        last_epoch_s = epoch_estimate_s
         while int(state.epoch) < trainer.num_epochs:
             if deadline is not None and last_epoch_s is not None and time.perf_counter() + last_epoch_s > deadline:
                 stopped = "time_limit"
@@ -302,7 +304,7 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
     summary = {
         "run_dir": str(run_dir), "skipped": False, "done": not stopped, "stopped": stopped or None, "resumed_from": resumed_from,
         "env_steps": state.env_steps, "epoch": int(state.epoch), "wall_s": wall(), "build_s": t_build,
-        "final": rows[-1] if rows else {}, "card": card,
+        "final": rows[-1] if rows else {}, "card": card, "last_epoch_s": last_epoch_s,
     }
     if stopped:
         return summary
@@ -369,14 +371,16 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
     spaces = [action_space] if action_space else names
     seed_list = [int(s) for s in seeds] if seeds else list(cfg.seeds)
     results = []
+    epoch_s = None  # the last epoch's duration, the next run's estimate (same experiment, similar cost)
     for a in spaces:
         for s in seed_list:
             if deadline is not None and time.perf_counter() >= deadline and not is_done(train_dir(Path(out), cfg.id, a, s)):
-                click.echo(f"{a} seed{s}: not started, --time-limit {time_limit_s:g} s reached (the same command starts it)")
+                click.echo(f"{a} seed{s}: not run, --time-limit {time_limit_s:g} s reached (the same command runs it)")
                 results.append({"run_dir": str(train_dir(Path(out), cfg.id, a, s)), "skipped": False, "done": False,
                                 "stopped": "time_limit", "not_started": True})
                 continue
-            r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path, deadline=deadline)
+            r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path, deadline=deadline, epoch_estimate_s=epoch_s)
+            epoch_s = r.get("last_epoch_s") or epoch_s
             f = r.get("final") or {}
             if r.get("stopped") == "time_limit":
                 click.echo(f"{a} seed{s}: stopped by --time-limit at {r['env_steps']} env steps (epoch {r['epoch']}, "
