@@ -130,13 +130,15 @@ def main(argv=None) -> int:
             save_now()
     unroll = cfg.ppo.unroll_length  # the shift is drawn per sequence: B x T x H x W x C
     seqs = {k: v.reshape((-1, unroll) + v.shape[1:]) for k, v in obs.items()}
+    shifted = {}
     for name, fn in (("augment", P.random_translate_pixels), ("augment_gather", P.shift_pixels_gather)):
         aug = jax.jit(lambda o, fn=fn: fn(o, k_aug))
         comp, t = time_calls(lambda: aug(seqs), a.steps, a.warmup)
         raw[f"{name}_s"] = t
+        shifted[name] = aug(seqs)  # compiled and cached by the timing: the result for the check below
         print(f"{name}: {1e3 * t:.2f} ms per minibatch of {a.batch}", flush=True)
-    same = all(bool(jnp.array_equal(x, y)) for x, y in zip(jax.tree_util.tree_leaves(P.random_translate_pixels(seqs, k_aug)),
-                                                           jax.tree_util.tree_leaves(P.shift_pixels_gather(seqs, k_aug))))
+    same = all(bool(jnp.array_equal(x, y)) for x, y in zip(jax.tree_util.tree_leaves(shifted["augment"]),
+                                                           jax.tree_util.tree_leaves(shifted["augment_gather"])))
     raw["augment_gather_identical"] = same
     if not same:
         raise SystemExit("shift_pixels_gather differs from brax's pixel shift: not equivalent")

@@ -112,60 +112,52 @@ def main(argv=None) -> int:
 
     calls = first.unrolls_per_step * cfg.ppo.unroll_length  # env steps (and policy calls) per env per training step
 
+    def looped(step):
+        """``f(x, key)``: ``calls`` steps ``x, out = step(x, k)`` in one jitted scan, each with
+        its own key; returns the stacked ``out``."""
+
+        def body(carry, _):
+            x, k = carry
+            k, k_step = jax.random.split(k)
+            x, out = step(x, k_step)
+            return (x, k), out
+
+        return jax.jit(lambda x, key: jax.lax.scan(body, (x, key), (), length=calls)[1])
+
+    def inference(tr, core):
+        return tr.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+
     def policy_only(tr):
         import jax.numpy as jnp
 
-        @jax.jit
-        def f(core, obs, key):
-            policy = tr.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+        def step(o, k, core):
+            act, _ = inference(tr, core)(o, k)
+            # the next input depends on this output: no loop-invariant hoisting
+            return jax.tree_util.tree_map(lambda x: x + (1e-6 * jnp.mean(act)).astype(x.dtype), o), jnp.sum(act)
 
-            def body(carry, _):
-                o, k = carry
-                k, k_act = jax.random.split(k)
-                act, _ = policy(o, k_act)
-                # the next input depends on this output: no loop-invariant hoisting
-                o = jax.tree_util.tree_map(lambda x: x + (1e-6 * jnp.mean(act)).astype(x.dtype), o)
-                return (o, k), jnp.sum(act)
-
-            return jax.lax.scan(body, (obs, key), (), length=calls)[1]
-
-        return f
+        return jax.jit(lambda core, obs, key: looped(lambda o, k: step(o, k, core))(obs, key))
 
     def env_only():
         import jax.numpy as jnp
 
-        @jax.jit
-        def f(state, key):
-            def body(carry, _):
-                st, k = carry
-                k, ka = jax.random.split(k)
-                # uniform actions: the physics (contacts, solver iterations) of a moving arm,
-                # like the rollout's untrained policy; a zero action would hold the arm still
-                act = jax.random.uniform(ka, (n, env.action_size), minval=-1.0, maxval=1.0)
-                st = first.env.step(st, act)  # the trainer's env (metrics wrapper included), its state
-                return (st, k), jnp.sum(st.reward)
+        def step(st, k):
+            # uniform actions: the physics (contacts, solver iterations) of a moving arm,
+            # like the rollout's untrained policy; a zero action would hold the arm still
+            act = jax.random.uniform(k, (n, env.action_size), minval=-1.0, maxval=1.0)
+            st = first.env.step(st, act)  # the trainer's env (metrics wrapper included), its state
+            return st, jnp.sum(st.reward)
 
-            return jax.lax.scan(body, (state, key), (), length=calls)[1]
-
-        return f
+        return looped(step)
 
     def act_only(tr):
         import jax.numpy as jnp
 
-        @jax.jit
-        def f(core, state, key):
-            policy = tr.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+        def step(st, k, core):
+            act, _ = inference(tr, core)(st.obs, k)
+            st = tr.env.step(st, act)
+            return st, jnp.sum(st.reward)
 
-            def body(carry, _):
-                st, k = carry
-                k, k_act = jax.random.split(k)
-                act, _ = policy(st.obs, k_act)
-                st = tr.env.step(st, act)
-                return (st, k), jnp.sum(st.reward)
-
-            return jax.lax.scan(body, (state, key), (), length=calls)[1]
-
-        return f
+        return jax.jit(lambda core, state, key: looped(lambda st, k: step(st, k, core))(state, key))
 
     # the learning half first (where the dtype matters most), then the whole step, then acting:
     # a run cut short still has the comparison that counts (saved after every measurement)

@@ -93,27 +93,13 @@ PROP_KEY = "_prop"
 def random_translate_pixels(obs, key):
     """Random shift of every ``pixels/*`` view of ``B x T x H x W x C`` observations.
 
-    brax's ``_random_translate_pixels`` when available; otherwise the same thing: edge
-    pad by 4 px, crop back at a random offset in [0, 8]^2, one offset per sequence and
-    view, the same over the T axis.
+    brax's ``_random_translate_pixels`` when available; otherwise the same thing,
+    bit for bit: :func:`shift_pixels_gather` (edge pad by 4 px, crop back at a random
+    offset in [0, 8]^2, one offset per sequence and view, the same over the T axis).
     """
     if _brax_translate is not None:
         return _brax_translate(obs, key)
-
-    def one(ub_obs, k):  # pragma: no cover - fallback only
-        out = dict(ub_obs)
-        for name, img in ub_obs.items():
-            if name.startswith("pixels/"):
-                k, ks = jax.random.split(k)
-                off = jax.random.randint(ks, (2,), 0, 2 * PIXEL_SHIFT + 1)
-                start = jnp.concatenate([jnp.zeros((1,), jnp.int32), off, jnp.zeros((1,), jnp.int32)])
-                p = PIXEL_SHIFT
-                padded = jnp.pad(img, ((0, 0), (p, p), (p, p), (0, 0)), mode="edge")
-                out[name] = jax.lax.dynamic_slice(padded, start, img.shape)
-        return out
-
-    b = next(iter(obs.values())).shape[0]
-    return jax.vmap(one)(obs, jax.random.split(key, b))
+    return shift_pixels_gather(obs, key)  # pragma: no cover - other brax versions
 
 
 def shift_pixels_gather(obs, key):

@@ -374,10 +374,11 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
     epoch_s = None  # the last epoch's duration, the next run's estimate (same experiment, similar cost)
     for a in spaces:
         for s in seed_list:
-            if deadline is not None and time.perf_counter() >= deadline and not is_done(train_dir(Path(out), cfg.id, a, s)):
+            run_dir = train_dir(Path(out), cfg.id, a, s)
+            if deadline is not None and time.perf_counter() >= deadline and not is_done(run_dir):
                 click.echo(f"{a} seed{s}: not run, --time-limit {time_limit_s:g} s reached (the same command runs it)")
-                results.append({"run_dir": str(train_dir(Path(out), cfg.id, a, s)), "skipped": False, "done": False,
-                                "stopped": "time_limit", "not_started": True})
+                results.append({"run_dir": str(run_dir), "skipped": False, "done": False, "stopped": "time_limit",
+                                "not_started": True})
                 continue
             r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path, deadline=deadline, epoch_estimate_s=epoch_s)
             epoch_s = r.get("last_epoch_s") or epoch_s
