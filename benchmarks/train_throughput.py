@@ -14,7 +14,9 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   timed wall time. No evaluation env is built. ``ours:N:bf16``: the same with
   ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option);
   ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, the two
-  strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both.
+  strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both;
+  ``ours:N:gather``: with ``ppo.pixel_shift=gather`` (brax's pixel shift as one gather, the
+  same images); variants combine with ``+``, e.g. ``ours:1024:bf16s2d+gather``.
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -49,7 +51,7 @@ from _common import ENCODER_VARIANTS  # noqa: E402
 
 # ours:N:<variant> parts: the paper's setting with the opt-in encoder options named
 VARIANTS = {"bf16": ENCODER_VARIANTS["bfloat16"], "s2d": ENCODER_VARIANTS["s2d-float32"],
-            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"]}
+            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"], "gather": ["ppo.pixel_shift=gather"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 
@@ -256,10 +258,11 @@ def run_part(part: str, a, timeout: float) -> dict:
     n, _, variant = rest.partition(":")
     n = int(n or 1024)
     extra_set = []
-    if variant:
-        if kind != "ours" or variant not in VARIANTS:
-            raise SystemExit(f"part {part!r}: the third field is a variant of ours, one of {sorted(VARIANTS)}")
-        extra_set = VARIANTS[variant]
+    for v in variant.split("+") if variant else []:
+        if kind != "ours" or v not in VARIANTS:
+            raise SystemExit(f"part {part!r}: the third field is a variant of ours, one of {sorted(VARIANTS)} "
+                             "or several joined by '+'")
+        extra_set += VARIANTS[v]
     fd, tmp = tempfile.mkstemp(prefix=f"{NAME}-", suffix=".jsonl")
     os.close(fd)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, "--envs", str(n), "--result-file", tmp,

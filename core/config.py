@@ -79,6 +79,11 @@ class PPOConfig(Section):
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda.")
     normalize_observations: bool = Field(True, description="Running mean/std normalization of _prop (pixels are not normalized).")
     augment_pixels: bool = Field(True, description="Random shift of +-4 px at SGD time (brax).")
+    pixel_shift: Literal["brax", "gather"] = Field(
+        "brax",
+        description="How the +-4 px shift is computed: brax's pad-and-crop, or the same result as one gather "
+        "without the padded copy (bit-identical, tests/test_training.py; a speed option).",
+    )
     policy_hidden: tuple[int, ...] = Field((256, 256, 256), description="Policy MLP widths after the CNN features.")
     value_hidden: tuple[int, ...] = Field((256, 256, 256), description="Value MLP widths after the CNN features.")
     eval_episode_steps: int = Field(200, gt=0, description="Horizon of the deterministic evaluations (reference: 200).")
@@ -390,7 +395,8 @@ def _field_type(tp, name):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False,
+                                         ("ppo", "pixel_shift"): "brax"}
 
 
 def hashable_dump(cfg: BaseModel) -> dict[str, Any]:

@@ -483,6 +483,37 @@ def test_resume_refuses_other_settings(reference_run, tmp_path):
     assert training_hash(same, ACTION_SPACE) == training_hash(other_seeds, ACTION_SPACE)
 
 
+class TexturedToyEnv(ToyEnv):
+    """ToyEnv whose images carry a fixed random texture, so a pixel shift changes them
+    (a flat-coloured image is the same under any shift)."""
+
+    def _obs(self, target, steps):
+        obs = super()._obs(target, steps)
+        tex = jax.random.uniform(jax.random.PRNGKey(5), (self.size, self.size, 1))
+        return {**obs, "pixels/view_0": obs["pixels/view_0"] * tex}
+
+
+def test_pixel_shift_gather_trains_bit_identical_to_brax_shift():
+    """``ppo.pixel_shift=gather`` is wired into the SGD step and changes nothing but speed:
+    one epoch gives brax's parameters exactly on CPU, and the shift does act (without it
+    the parameters differ)."""
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    def params(**kw):
+        cfg = toy_ppo_cfg(num_evals=2, **kw)
+        trainer = PPOTrainer(TexturedToyEnv(cfg.num_envs), None, cfg)
+        state, _ = trainer.run_epoch(trainer.init(seed=1))
+        return [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(state.core.params))]
+
+    brax, gather, unshifted = params(), params(pixel_shift="gather"), params(augment_pixels=False)
+    for a, b in zip(brax, gather):
+        if jax.default_backend() == "cpu":
+            np.testing.assert_array_equal(a, b)
+        else:
+            np.testing.assert_allclose(a, b, rtol=2e-4, atol=2e-5)
+    assert any(not np.array_equal(a, c) for a, c in zip(brax, unshifted))
+
+
 def test_hashes_are_stable_across_added_fields():
     """A run recorded before ``ppo.conv_dtype`` existed keeps its training hash (so it would
     resume) and its config hash; setting the new field away from its default changes both."""
@@ -500,6 +531,9 @@ def test_hashes_are_stable_across_added_fields():
     bf16 = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "conv_dtype": "bfloat16"}}, "bf16")
     assert training_hash(bf16, m["action_space"]) != m["training_hash"]
     assert config_hash(bf16) != m["config_hash"]
+    assert "pixel_shift" not in m["config"]["ppo"]
+    gather = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": "gather"}}, "gather")
+    assert config_hash(gather) != m["config_hash"]
 
 
 @pytest.mark.slow

@@ -108,8 +108,9 @@ def shift_pixels_gather(obs, key):
     order brax's ``vmap`` over the observation dict sees), then one gather per view
     that reads ``img[clip(y + oy - 4), clip(x + ox - 4)]``, which is what edge padding by
     4 px and cropping at ``(oy, ox)`` returns. Bit-identical to brax's
-    (``tests/test_training.py``); ``benchmarks/encoder_variants.py`` times both, so the
-    trainer switches only where a GPU measurement says this one is faster."""
+    (``tests/test_training.py``); ``benchmarks/encoder_variants.py`` and the breakdown's
+    ``learn_gather`` phase time both. The trainer uses it with ``ppo.pixel_shift=gather``;
+    brax's stays the default until a GPU measurement says this one is faster."""
     views = sorted(k for k in obs if k.startswith("pixels/"))
     b = next(iter(obs.values())).shape[0]
 
@@ -334,12 +335,13 @@ class PPOTrainer:
         key, key_perm, key_grad = jax.random.split(key, 3)
         if c.augment_pixels:
             key, key_rt = jax.random.split(key)
+            shift = shift_pixels_gather if c.pixel_shift == "gather" else random_translate_pixels
             data = types.Transition(
-                observation=random_translate_pixels(data.observation, key_rt),
+                observation=shift(data.observation, key_rt),
                 action=data.action,
                 reward=data.reward,
                 discount=data.discount,
-                next_observation=random_translate_pixels(data.next_observation, key_rt),
+                next_observation=shift(data.next_observation, key_rt),
                 extras=data.extras,
             )
 
