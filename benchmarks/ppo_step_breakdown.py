@@ -16,8 +16,10 @@ functions are timed, each ``--steps`` times after ``--warmup`` untimed calls, in
 - ``step``: the whole training step (``PPOTrainer._training_step``, what ``train`` runs);
 - ``learn_noshift``: ``learn`` with ``ppo.augment_pixels=false`` (``learn - learn_noshift``
   is what the pixel shift of every SGD pass costs inside the step, printed as ``shift``);
-- ``learn_gather``: ``learn`` with ``ppo.pixel_shift=gather`` (the same shifted images as one
-  gather, no padded copy; ``learn_gather - learn_noshift`` is printed as ``gather shift``);
+- ``learn_brax``: ``learn`` with ``ppo.pixel_shift=brax`` (brax's pad-and-crop instead of the
+  default gather, the same shifted images; ``learn_brax - learn_noshift`` is printed as
+  ``brax shift``). The JSON of 2026-12-14 02:34 UTC (tree bbd5f6a) predates the switch of the
+  default: there ``learn`` is brax's shift and ``learn_gather`` the gather;
 - ``rollout``: its acting half (``_rollout``: ``batch_size * num_minibatches / num_envs``
   unrolls of ``unroll_length`` env steps with policy inference);
 - ``policy``: the policy alone, the same number of calls on the batch of ``num_envs``
@@ -90,14 +92,14 @@ def main(argv=None) -> int:
     card = card_name()
     raw = {d: {} for d in a.dtypes}
     shared = {}  # dtype-independent measurements (the env alone)
-    trainers, unshifted, gathered = {}, {}, {}
+    trainers, unshifted, braxed = {}, {}, {}
     for dtype in a.dtypes:
         cfg_d, _ = load_experiment(a.experiment, ov + VARIANTS[dtype])
         trainers[dtype] = PPOTrainer(env, None, cfg_d.ppo)
         cfg_u, _ = load_experiment(a.experiment, ov + VARIANTS[dtype] + ["ppo.augment_pixels=false"])
         unshifted[dtype] = PPOTrainer(env, None, cfg_u.ppo)
-        cfg_g, _ = load_experiment(a.experiment, ov + VARIANTS[dtype] + ["ppo.pixel_shift=gather"])
-        gathered[dtype] = PPOTrainer(env, None, cfg_g.ppo)
+        cfg_b, _ = load_experiment(a.experiment, ov + VARIANTS[dtype] + ["ppo.pixel_shift=brax"])
+        braxed[dtype] = PPOTrainer(env, None, cfg_b.ppo)
     first = trainers[a.dtypes[0]]
     per_step = first.env_step_per_training_step
     state = first.init(0)
@@ -110,6 +112,7 @@ def main(argv=None) -> int:
             return
         payload = {"device": card, "num_envs": n, "experiment": a.experiment, "action_space": a.action_space,
                    "env_steps_per_training_step": per_step, "timed_calls": a.steps, "warmup_calls": a.warmup,
+                   "pixel_shift": cfg.ppo.pixel_shift,
                    "results": raw, "env": shared, "complete": final, "jax": jax.__version__, "git_sha": git_sha(),
                    "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         save("ppo_step_breakdown" + ("-tiny" if a.tiny else ""), payload)
@@ -168,7 +171,7 @@ def main(argv=None) -> int:
     phases = [("learn", lambda d: jax.jit(trainers[d]._learn), lambda f: f(core, data, key)[0].params),
               ("step", lambda d: jax.jit(trainers[d]._training_step), lambda f: f(core, env_state, key)[0].params),
               ("learn_noshift", lambda d: jax.jit(unshifted[d]._learn), lambda f: f(core, data, key)[0].params),
-              ("learn_gather", lambda d: jax.jit(gathered[d]._learn), lambda f: f(core, data, key)[0].params),
+              ("learn_brax", lambda d: jax.jit(braxed[d]._learn), lambda f: f(core, data, key)[0].params),
               ("rollout", lambda d: jax.jit(trainers[d]._rollout), lambda f: f(core, env_state, key)[1].reward),
               ("policy", lambda d: policy_only(trainers[d]), lambda f: f(core, env_state.obs, key)),
               ("act", lambda d: act_only(trainers[d]), lambda f: f(core, env_state, key))]
@@ -195,12 +198,12 @@ def main(argv=None) -> int:
                      "store ms": 1e3 * (r["rollout_s"] - r["act_s"]),
                      "coupling ms": 1e3 * (r["act_s"] - shared["env_s"] - r["policy_s"]),
                      "learn ms": 1e3 * r["learn_s"], "shift ms": 1e3 * (r["learn_s"] - r["learn_noshift_s"]),
-                     "gather shift ms": 1e3 * (r["learn_gather_s"] - r["learn_noshift_s"]), "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
+                     "brax shift ms": 1e3 * (r["learn_brax_s"] - r["learn_noshift_s"]), "learn share": r["learn_s"] / (r["rollout_s"] + r["learn_s"]),
                      "env steps/s": r["env_steps_per_s"]})
     if "float32" in raw and len(raw) > 1:
         for r in rows:
             r["speed-up vs float32"] = raw["float32"]["step_s"] / raw[r["variant"]]["step_s"]
-    cols = ["variant", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "store ms", "coupling ms", "learn ms", "shift ms", "gather shift ms", "learn share",
+    cols = ["variant", "step ms", "rollout ms", "env ms", "policy ms", "other ms", "store ms", "coupling ms", "learn ms", "shift ms", "brax shift ms", "learn share",
             "env steps/s", "speed-up vs float32"]
     print(f"\n{card}, {n} envs, {a.experiment} {a.action_space}, {a.steps} timed calls each\n" + table(rows, cols))
     save_now(final=True)

@@ -15,8 +15,9 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option);
   ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, the two
   strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both;
-  ``ours:N:gather``: with ``ppo.pixel_shift=gather`` (brax's pixel shift as one gather, the
-  same images); variants combine with ``+``, e.g. ``ours:1024:bf16s2d+gather``.
+  ``ours:N:gather``: with ``ppo.pixel_shift=gather`` set explicitly (brax's pixel shift as one
+  gather, the same images; the default since 2026-12-14), ``ours:N:braxshift``: with brax's
+  pad-and-crop shift; variants combine with ``+``, e.g. ``ours:1024:bf16s2d+braxshift``.
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -51,7 +52,8 @@ from _common import ENCODER_VARIANTS  # noqa: E402
 
 # ours:N:<variant> parts: the paper's setting with the opt-in encoder options named
 VARIANTS = {"bf16": ENCODER_VARIANTS["bfloat16"], "s2d": ENCODER_VARIANTS["s2d-float32"],
-            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"], "gather": ["ppo.pixel_shift=gather"]}
+            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"], "gather": ["ppo.pixel_shift=gather"],
+            "braxshift": ["ppo.pixel_shift=brax"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 
@@ -381,6 +383,10 @@ def report(results: list[dict], a, meta: dict | None = None) -> int:
             merged[r["part"]] = r
     rows = []
     pg = {int(k.split(":")[1]): v.get("env_steps_per_s") for k, v in merged.items() if k.startswith("playground") and v.get("env_steps_per_s")}
+    # a ratio only against a Playground part that finished: a cut one's mean may hold its
+    # compile-laden first epoch (2026-12-14: 19.4k from a part cut at 150 s)
+    pg_done = {n for n in pg if merged[f"playground:{n}"].get("kind") == "done"}
+    pg_status = {int(k.split(":")[1]): v.get("status", v.get("kind")) for k, v in merged.items() if k.startswith("playground")}
     for k, v in sorted(merged.items()):
         if not k.startswith("ours"):
             continue
@@ -388,15 +394,17 @@ def report(results: list[dict], a, meta: dict | None = None) -> int:
         n = int(f[1])
         sps = v.get("env_steps_per_s")
         rows.append({"envs": n, "ours variant": f[2] if len(f) > 2 else "paper (float32)", "ours env-steps/s": sps, "playground env-steps/s": pg.get(n, ""),
-                     "ratio ours/playground": (sps / pg[n]) if (sps and pg.get(n)) else "",
+                     "playground status": pg_status.get(n, ""),
+                     "ratio ours/playground": (sps / pg[n]) if (sps and n in pg_done) else "",
                      "peak XLA GiB": v.get("xla_peak_gib", ""), "process GPU MiB": v.get("process_gpu_mib", ""),
                      "status": v.get("status", v.get("kind"))})
     for k, v in sorted(merged.items()):
         if k.startswith("playground") and int(k.split(":")[1]) not in {r["envs"] for r in rows}:
             rows.append({"envs": int(k.split(":")[1]), "ours variant": "", "ours env-steps/s": "", "playground env-steps/s": v.get("env_steps_per_s", ""),
-                         "ratio ours/playground": "", "peak XLA GiB": v.get("xla_peak_gib", ""),
+                         "playground status": v.get("status", v.get("kind")), "ratio ours/playground": "", "peak XLA GiB": v.get("xla_peak_gib", ""),
                          "process GPU MiB": v.get("process_gpu_mib", ""), "status": v.get("status", v.get("kind"))})
-    cols = ["envs", "ours variant", "ours env-steps/s", "playground env-steps/s", "ratio ours/playground", "peak XLA GiB", "process GPU MiB", "status"]
+    cols = ["envs", "ours variant", "ours env-steps/s", "playground env-steps/s", "playground status", "ratio ours/playground",
+            "peak XLA GiB", "process GPU MiB", "status"]
     print(f"\n{card}\n" + table(rows, cols))
     if not a.no_save:
         from actionbench.core.provenance import git_sha, package_versions

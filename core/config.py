@@ -79,10 +79,11 @@ class PPOConfig(Section):
     gae_lambda: float = Field(0.95, gt=0, le=1, description="GAE lambda.")
     normalize_observations: bool = Field(True, description="Running mean/std normalization of _prop (pixels are not normalized).")
     augment_pixels: bool = Field(True, description="Random shift of +-4 px at SGD time (brax).")
-    pixel_shift: Literal["brax", "gather"] = Field(
-        "brax",
-        description="How the +-4 px shift is computed: brax's pad-and-crop, or the same result as one gather "
-        "without the padded copy (bit-identical, tests/test_training.py; a speed option).",
+    pixel_shift: Literal["gather", "brax"] = Field(
+        "gather",
+        description="How the +-4 px shift is computed: as one gather, or brax's pad-and-crop (the same images "
+        "bit for bit, tests/test_training.py; gather is faster on an H100, so it is the default). Not part of "
+        "any hash: it changes how, not what.",
     )
     policy_hidden: tuple[int, ...] = Field((256, 256, 256), description="Policy MLP widths after the CNN features.")
     value_hidden: tuple[int, ...] = Field((256, 256, 256), description="Value MLP widths after the CNN features.")
@@ -395,13 +396,35 @@ def _field_type(tp, name):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False,
-                                         ("ppo", "pixel_shift"): "brax"}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False}
+
+#: fields that choose how a result is computed, not what it is (bit-identical either way,
+#: tested): never part of a hash, so switching one neither changes a config's hash nor stops
+#: a run from resuming; in-process caches of compiled functions key on them (result_neutral)
+RESULT_NEUTRAL_FIELDS: tuple[tuple[str, ...], ...] = (("ppo", "pixel_shift"),)
+
+
+def result_neutral(cfg: BaseModel) -> tuple:
+    """The values of :data:`RESULT_NEUTRAL_FIELDS` in ``cfg`` (None where absent)."""
+    out = []
+    for path in RESULT_NEUTRAL_FIELDS:
+        node: Any = cfg
+        for key in path:
+            node = getattr(node, key, None)
+        out.append(node)
+    return tuple(out)
 
 
 def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
-    """``cfg.model_dump(mode="json")`` without the :data:`LATER_FIELDS` that hold their default."""
+    """``cfg.model_dump(mode="json")`` without the :data:`LATER_FIELDS` that hold their default
+    and without the :data:`RESULT_NEUTRAL_FIELDS`."""
     data = cfg.model_dump(mode="json")
+    for path in RESULT_NEUTRAL_FIELDS:
+        node = data
+        for key in path[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(path[-1], None)
     for path, default in LATER_FIELDS.items():
         node = data
         for key in path[:-1]:

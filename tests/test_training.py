@@ -494,9 +494,9 @@ class TexturedToyEnv(ToyEnv):
 
 
 def test_pixel_shift_gather_trains_bit_identical_to_brax_shift():
-    """``ppo.pixel_shift=gather`` is wired into the SGD step and changes nothing but speed:
-    one epoch gives brax's parameters exactly on CPU, and the shift does act (without it
-    the parameters differ)."""
+    """``ppo.pixel_shift`` is wired into the SGD step and changes nothing but speed: one
+    epoch with the default gather gives exactly the parameters of one with brax's shift on
+    CPU, and the shift does act (without it the parameters differ)."""
     from actionbench.plugins.training.ppo import PPOTrainer
 
     def params(**kw):
@@ -505,7 +505,7 @@ def test_pixel_shift_gather_trains_bit_identical_to_brax_shift():
         state, _ = trainer.run_epoch(trainer.init(seed=1))
         return [np.asarray(x) for x in jax.tree_util.tree_leaves(jax.device_get(state.core.params))]
 
-    brax, gather, unshifted = params(), params(pixel_shift="gather"), params(augment_pixels=False)
+    brax, gather, unshifted = params(pixel_shift="brax"), params(), params(augment_pixels=False)
     for a, b in zip(brax, gather):
         if jax.default_backend() == "cpu":
             np.testing.assert_array_equal(a, b)
@@ -531,9 +531,24 @@ def test_hashes_are_stable_across_added_fields():
     bf16 = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "conv_dtype": "bfloat16"}}, "bf16")
     assert training_hash(bf16, m["action_space"]) != m["training_hash"]
     assert config_hash(bf16) != m["config_hash"]
+    # result-neutral fields (ppo.pixel_shift: the same images either way) never enter a hash
     assert "pixel_shift" not in m["config"]["ppo"]
-    gather = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": "gather"}}, "gather")
-    assert config_hash(gather) != m["config_hash"]
+    for how in ("gather", "brax"):
+        other = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": how}}, how)
+        assert config_hash(other) == m["config_hash"]
+        assert training_hash(other, m["action_space"]) == m["training_hash"]
+    # ... but the compiled-trainer cache tells them apart (they build different functions)
+    from actionbench.plugins.training.run import _trainer_key
+
+    a = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": "brax"}}, "brax")
+    assert _trainer_key(a, m["action_space"]) != _trainer_key(cfg, m["action_space"])
+    # a run recorded with brax's shift (2026-12-14, when that was the default) keeps its hashes
+    rec = Path(__file__).resolve().parents[1] / "docs" / "runs" / "seed0" / "fig-pick-sim" / "train" / "ee_pose_velocity" / "seed0" / "manifest.json"
+    r = json.loads(rec.read_text())
+    assert r["config"]["ppo"]["pixel_shift"] == "brax"
+    rcfg = validate_dict(r["config"], str(rec))
+    assert rcfg.ppo.pixel_shift == "brax"
+    assert (config_hash(rcfg), training_hash(rcfg, r["action_space"])) == (r["config_hash"], r["training_hash"])
 
 
 @pytest.mark.slow

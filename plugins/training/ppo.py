@@ -109,8 +109,9 @@ def shift_pixels_gather(obs, key):
     that reads ``img[clip(y + oy - 4), clip(x + ox - 4)]``, which is what edge padding by
     4 px and cropping at ``(oy, ox)`` returns. Bit-identical to brax's
     (``tests/test_training.py``); ``benchmarks/encoder_variants.py`` and the breakdown's
-    ``learn_gather`` phase time both. The trainer uses it with ``ppo.pixel_shift=gather``;
-    brax's stays the default until a GPU measurement says this one is faster."""
+    ``learn_gather`` phase time both. The trainer's default (``ppo.pixel_shift=gather``): on
+    an H100 it takes the shift's cost inside a training step from 6.9-7.9 ms to ~0-1 ms
+    (breakdown, 2026-12-14); ``ppo.pixel_shift=brax`` calls brax's."""
     views = sorted(k for k in obs if k.startswith("pixels/"))
     b = next(iter(obs.values())).shape[0]
 
@@ -335,7 +336,7 @@ class PPOTrainer:
         key, key_perm, key_grad = jax.random.split(key, 3)
         if c.augment_pixels:
             key, key_rt = jax.random.split(key)
-            shift = shift_pixels_gather if c.pixel_shift == "gather" else random_translate_pixels
+            shift = random_translate_pixels if c.pixel_shift == "brax" else shift_pixels_gather
             data = types.Transition(
                 observation=shift(data.observation, key_rt),
                 action=data.action,
@@ -473,9 +474,14 @@ class PPOTrainer:
         for i in range(self.steps_per_epoch):
             core, env_state, key, m = self._train_step(core, env_state, key)
             out.append(m)
-            if on_step is not None:
-                jax.block_until_ready(m["loss"]["total_loss"])
-                on_step(i, (i + 1) * self.env_step_per_training_step)
+            if on_step is not None and i > 0:
+                # report step i-1 once it is done, with step i already queued behind it: the
+                # progress bar lags one step, the device never waits for Python's dispatch
+                jax.block_until_ready(out[i - 1]["loss"]["total_loss"])
+                on_step(i - 1, i * self.env_step_per_training_step)
+        if on_step is not None and out:
+            jax.block_until_ready(out[-1]["loss"]["total_loss"])
+            on_step(len(out) - 1, len(out) * self.env_step_per_training_step)
         core = strip_weak_type(core)
         jax.block_until_ready(core)
         dt = time.perf_counter() - t1

@@ -86,7 +86,10 @@ EVAL_DR_OFFSET = 1_000_003
 
 
 def _trainer_key(cfg, action_space: str) -> tuple:
-    return (training_hash(cfg, action_space), action_space)
+    from actionbench.core.config import result_neutral
+
+    # the result-neutral fields (ppo.pixel_shift) are outside the hash but still build other functions
+    return (training_hash(cfg, action_space), action_space, result_neutral(cfg))
 
 
 def get_trainer(cfg, action_space: str, seed: int = 0):
