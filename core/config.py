@@ -419,17 +419,18 @@ def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
     """``cfg.model_dump(mode="json")`` without the :data:`LATER_FIELDS` that hold their default
     and without the :data:`RESULT_NEUTRAL_FIELDS`."""
     data = cfg.model_dump(mode="json")
-    for path in RESULT_NEUTRAL_FIELDS:
+
+    def parent(path):  # the dict that holds path[-1], or None
         node = data
         for key in path[:-1]:
             node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict):
+        return node if isinstance(node, dict) else None
+
+    for path in RESULT_NEUTRAL_FIELDS:
+        if (node := parent(path)) is not None:
             node.pop(path[-1], None)
     for path, default in LATER_FIELDS.items():
-        node = data
-        for key in path[:-1]:
-            node = node.get(key) if isinstance(node, dict) else None
-        if isinstance(node, dict) and node.get(path[-1], object()) == default:
+        if (node := parent(path)) is not None and node.get(path[-1], object()) == default:
             node.pop(path[-1])
     return data
 

@@ -109,7 +109,7 @@ def shift_pixels_gather(obs, key):
     that reads ``img[clip(y + oy - 4), clip(x + ox - 4)]``, which is what edge padding by
     4 px and cropping at ``(oy, ox)`` returns. Bit-identical to brax's
     (``tests/test_training.py``); ``benchmarks/encoder_variants.py`` and the breakdown's
-    ``learn_gather`` phase time both. The trainer's default (``ppo.pixel_shift=gather``): on
+    ``learn_brax`` phase time both. The trainer's default (``ppo.pixel_shift=gather``): on
     an H100 it takes the shift's cost inside a training step from 6.9-7.9 ms to ~0-1 ms
     (breakdown, 2026-12-14); ``ppo.pixel_shift=brax`` calls brax's."""
     views = sorted(k for k in obs if k.startswith("pixels/"))
