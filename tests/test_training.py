@@ -180,6 +180,23 @@ def test_ppo_matches_brax_ppo_train():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
 
 
+def test_progress_callback_sees_every_step_in_order_and_changes_nothing():
+    """``run_epoch(on_step=...)`` reports each training step once, in order, with the env
+    steps done so far (it reports a step while the next one is already queued), and the
+    epoch's result is the same as without the callback."""
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    cfg = toy_ppo_cfg(num_evals=2)
+    trainer = PPOTrainer(ToyEnv(cfg.num_envs), None, cfg)
+    seen = []
+    with_cb, _ = trainer.run_epoch(trainer.init(seed=2), on_step=lambda i, done: seen.append((i, done)))
+    without, _ = trainer.run_epoch(trainer.init(seed=2))
+    per = trainer.env_step_per_training_step
+    assert seen == [(i, (i + 1) * per) for i in range(trainer.steps_per_epoch)] and len(seen) >= 2
+    for a, b in zip(jax.tree_util.tree_leaves(with_cb.core.params), jax.tree_util.tree_leaves(without.core.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_ppo_learns_toy_task():
     from actionbench.plugins.training.ppo import PPOTrainer
 
