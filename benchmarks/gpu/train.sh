@@ -5,10 +5,12 @@
 # checkpoints or TensorBoard events) into $OUT/results-<tag>.tar.gz: the device tool
 # returns at most 8 files of at most 16 MiB.
 #   EXP=fig-pick-sim SPACES="joint_velocity joint_position_increment" STEPS=5000000 BUDGET_S=540 bash benchmarks/gpu/train.sh
+# SEEDS="1 2 3" trains those seeds (each space of one seed, then the next seed; default: SEED, 0).
+# CPU check: ABENV=/dev/null OUT=/tmp/o EXTRA_ARGS="--set ppo.num_envs=4 ..." (see docs/gpu-runbook.md).
 set -uo pipefail
-source /tmp/abenv
+source "${ABENV:-/tmp/abenv}"
 source "$(dirname "$0")/pack.sh"
-EXP=${EXP:-fig-pick-sim}; STEPS=${STEPS:-5000000}; SEED=${SEED:-0}; BUDGET_S=${BUDGET_S:-540}
+EXP=${EXP:-fig-pick-sim}; STEPS=${STEPS:-5000000}; SEED=${SEED:-0}; SEEDS=${SEEDS:-$SEED}; BUDGET_S=${BUDGET_S:-540}
 SPACES=${SPACES:-"joint_velocity joint_position_increment ee_pose_increment ee_pose_velocity"}
 RES=${RES:-/tmp/results}; TAG=${TAG:-$EXP}
 # RESUME=DIR: a results tree that came back from an earlier session (carried, e.g. .resume/<exp>);
@@ -17,9 +19,10 @@ if [ -n "${RESUME:-}" ] && [ -d "$RESUME" ]; then
   mkdir -p "$RES" && cp -rn "$RESUME"/. "$RES"/ && echo "resume from $RESUME: $(find "$RES" -name 'ckpt_*.npz' | wc -l) checkpoint(s)"
 fi
 start=$(date +%s)
+for SEED in $SEEDS; do
 for a in $SPACES; do
   left=$(( BUDGET_S - ($(date +%s) - start) ))
-  [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a"; continue; }
+  [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a seed $SEED"; continue; }
   echo "=== $EXP $a seed $SEED: $STEPS steps, ${left}s left"
   # --time-limit stops at the last epoch boundary that fits (checkpointed, nothing of a cut
   # epoch lost); `timeout` stays as the hard guard a few seconds later
@@ -29,5 +32,6 @@ for a in $SPACES; do
   run=$RES/$EXP/train/$a/seed$SEED
   export_run "$run"
   tail -n 3 $run/metrics.csv 2>/dev/null | cut -c1-200
+done
 done
 pack_results "$RES" "$TAG"
