@@ -20,7 +20,8 @@ case "${1:-}" in
     out=${OUT:-/tmp/out}; mkdir -p "$out"
     dirs=()
     [ -d "$JAXCACHE" ] && dirs+=("$JAXCACHE")
-    w=$(warp_cache || true); [ -n "$w" ] && [ -d "$w" ] && dirs+=("$w")
+    # WARP_CACHE=DIR names Warp's cache folder instead (empty: leave it out; the tests do)
+    w=${WARP_CACHE-$(warp_cache || true)}; [ -n "$w" ] && [ -d "$w" ] && dirs+=("$w")
     [ ${#dirs[@]} -gt 0 ] || { echo "cache.sh: no cache to pack"; exit 0; }
     tmp=$(mktemp -d)
     tar -czf "$tmp/gpucache.tar.gz" -P "${dirs[@]}"
