@@ -180,6 +180,37 @@ def test_ppo_matches_brax_ppo_train():
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-4, atol=2e-5)
 
 
+def test_rollout_keeps_brax_unroll_with_last_next_obs_only():
+    """``unroll_keeping_last_next_obs`` is brax's ``generate_unroll`` (same final state,
+    observations, actions, rewards, discounts, extras) with ``next_observation`` kept for
+    the last step only; on a toy env whose episodes end inside the unroll."""
+    from brax.training import acting
+
+    from actionbench.plugins.training.ppo import PPOTrainer, unroll_keeping_last_next_obs
+
+    cfg = toy_ppo_cfg(unroll_length=6)
+    trainer = PPOTrainer(ToyEnv(cfg.num_envs, horizon=4), None, cfg)
+    core = trainer.init(seed=4).core
+    policy = trainer.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+    env = trainer.env
+    start = trainer.reset_envs(trainer.init(seed=4).key_envs)
+    key = jax.random.PRNGKey(9)
+    fields = ("truncation",)
+    # both compiled, as in the trainer (op by op, the two differ in the last bit of some actions)
+    want_state, want = jax.jit(lambda s, k: acting.generate_unroll(env, s, policy, k, 6, extra_fields=fields))(start, key)
+    got_state, got = jax.jit(lambda s, k: unroll_keeping_last_next_obs(env, s, policy, k, 6, extra_fields=fields))(start, key)
+    if jax.default_backend() == "cpu":
+        eq = np.testing.assert_array_equal
+    else:  # other fusions elsewhere may differ in the last bit
+        def eq(a, b):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-6)
+    jax.tree_util.tree_map(eq, got_state.obs, want_state.obs)
+    for name in ("observation", "action", "reward", "discount", "extras"):
+        jax.tree_util.tree_map(eq, getattr(got, name), getattr(want, name))
+    jax.tree_util.tree_map(lambda g, w: eq(g, w[-1:]), got.next_observation, want.next_observation)
+    assert float(jnp.min(want.discount)) == 0.0  # an episode ended (and reset) inside the unroll
+
+
 def test_progress_callback_sees_every_step_in_order_and_changes_nothing():
     """``run_epoch(on_step=...)`` reports each training step once, in order, with the env
     steps done so far (it reports a step while the next one is already queued), and the

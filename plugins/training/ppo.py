@@ -12,11 +12,14 @@ from brax's own pieces, without copying brax files:
 - loss: ``losses.compute_ppo_loss`` (GAE, clipped surrogate, value and entropy terms);
 - update: ``gradients.gradient_update_fn`` with ``optax.chain(clip_by_global_norm,
   adam)`` (brax's ``max_grad_norm`` semantics);
-- rollouts: ``acting.generate_unroll``; observation statistics:
+- rollouts: ``acting.actor_step`` scanned as ``acting.generate_unroll`` does, keeping
+  ``next_observation`` for each unroll's last step only (:func:`unroll_keeping_last_next_obs`);
+  observation statistics:
   ``acme.running_statistics`` over ``_prop`` only (pixels are removed before the update,
   as brax's ``_remove_pixels`` does);
 - pixel augmentation: brax's ``_random_translate_pixels`` (edge pad 4 px, one shift per
-  sequence, the same over the unroll, drawn per SGD pass).
+  sequence, the same over the unroll, drawn per SGD pass), computed as one gather by
+  default (:func:`shift_pixels_gather`, the same images).
 
 The control flow and every PRNG split mirror brax's ``train``: the same key derivation
 from the seed (``global_key`` for the networks, ``local_key -> key_env, eval_key``),
@@ -133,6 +136,24 @@ def shift_pixels_gather(obs, key):
         # advanced indices on axes 0, 2, 3 (separated by the T slice) go first: B x H x W x T x C
         out[name] = jnp.moveaxis(img[bi, :, rows[:, :, None], cols[:, None, :]], 3, 1)
     return out
+
+
+def unroll_keeping_last_next_obs(env, env_state, policy, key, unroll_length, extra_fields=()):
+    """brax's ``acting.generate_unroll`` (the same keys, actions and transitions), except
+    that ``next_observation`` is stored for the unroll's last step only, as a time axis of
+    length 1: ``next_observation[t]`` is ``observation[t + 1]`` up to the last step, and the
+    loss reads it only there (the bootstrap value). Storing every step's next images as
+    well was a second copy of all pixels written during the rollout and transposed after it
+    (``tests/test_training.py`` checks the result against brax's unroll)."""
+
+    def f(carry, unused_t):
+        state, current_key = carry
+        current_key, next_key = jax.random.split(current_key)
+        nstate, tr = acting.actor_step(env, state, policy, current_key, extra_fields=extra_fields)
+        return (nstate, next_key), tr._replace(next_observation=())
+
+    (final_state, _), data = jax.lax.scan(f, (env_state, key), (), length=unroll_length)
+    return final_state, data._replace(next_observation=jax.tree_util.tree_map(lambda x: x[None], final_state.obs))
 
 
 def strip_weak_type(tree):
@@ -375,7 +396,7 @@ class PPOTrainer:
         def f(carry, unused_t):
             current_state, current_key = carry
             current_key, next_key = jax.random.split(current_key)
-            next_state, data = acting.generate_unroll(
+            next_state, data = unroll_keeping_last_next_obs(
                 self.env, current_state, policy, current_key, c.unroll_length,
                 extra_fields=("truncation", STEP_METRICS),
             )
@@ -409,7 +430,8 @@ class PPOTrainer:
         # brax's loss reads next_observation only at the last step of each unroll (the
         # bootstrap value); keeping just that step spares the SGD passes shuffling and
         # shifting a second copy of every image. The result is the same: the pixel shift
-        # is one offset per sequence, drawn from the same key.
+        # is one offset per sequence, drawn from the same key. (The rollout already keeps
+        # only that step; the slice is then a no-op, kept for data made by brax's unroll.)
         data = data._replace(next_observation=jax.tree_util.tree_map(lambda x: x[:, -1:], data.next_observation))
         (optimizer_state, params, _), loss_metrics = jax.lax.scan(
             functools.partial(self._sgd_step, data=data, normalizer_params=normalizer_params),
