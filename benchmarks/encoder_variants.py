@@ -16,7 +16,7 @@ batch of random observations, each ``--steps`` times after ``--warmup`` calls:
 - ``augment``: the pixel shift of one minibatch (``ppo.random_translate_pixels``, brax's
   edge pad and crop), and ``augment_gather`` the same shift as one gather without the
   padded copy (``ppo.shift_pixels_gather``; checked bit-identical on every run; the
-  trainer uses brax's until a GPU run says the gather is faster).
+  trainer's default since it measured faster on an H100, ``ppo.pixel_shift``).
 
 for these variants of the same networks and parameters:
 

@@ -92,14 +92,11 @@ def main(argv=None) -> int:
     card = card_name()
     raw = {d: {} for d in a.dtypes}
     shared = {}  # dtype-independent measurements (the env alone)
-    trainers, unshifted, braxed = {}, {}, {}
-    for dtype in a.dtypes:
-        cfg_d, _ = load_experiment(a.experiment, ov + VARIANTS[dtype])
-        trainers[dtype] = PPOTrainer(env, None, cfg_d.ppo)
-        cfg_u, _ = load_experiment(a.experiment, ov + VARIANTS[dtype] + ["ppo.augment_pixels=false"])
-        unshifted[dtype] = PPOTrainer(env, None, cfg_u.ppo)
-        cfg_b, _ = load_experiment(a.experiment, ov + VARIANTS[dtype] + ["ppo.pixel_shift=brax"])
-        braxed[dtype] = PPOTrainer(env, None, cfg_b.ppo)
+    # per encoder variant: the trainer as configured, and the two that time the pixel shift
+    shift_sets = {"": [], "noshift": ["ppo.augment_pixels=false"], "brax": ["ppo.pixel_shift=brax"]}
+    built = {(d, s): PPOTrainer(env, None, load_experiment(a.experiment, ov + VARIANTS[d] + extra)[0].ppo)
+             for d in a.dtypes for s, extra in shift_sets.items()}
+    trainers = {d: built[(d, "")] for d in a.dtypes}
     first = trainers[a.dtypes[0]]
     per_step = first.env_step_per_training_step
     state = first.init(0)
@@ -170,8 +167,8 @@ def main(argv=None) -> int:
     # a run cut short still has the comparison that counts (saved after every measurement)
     phases = [("learn", lambda d: jax.jit(trainers[d]._learn), lambda f: f(core, data, key)[0].params),
               ("step", lambda d: jax.jit(trainers[d]._training_step), lambda f: f(core, env_state, key)[0].params),
-              ("learn_noshift", lambda d: jax.jit(unshifted[d]._learn), lambda f: f(core, data, key)[0].params),
-              ("learn_brax", lambda d: jax.jit(braxed[d]._learn), lambda f: f(core, data, key)[0].params),
+              ("learn_noshift", lambda d: jax.jit(built[(d, "noshift")]._learn), lambda f: f(core, data, key)[0].params),
+              ("learn_brax", lambda d: jax.jit(built[(d, "brax")]._learn), lambda f: f(core, data, key)[0].params),
               ("rollout", lambda d: jax.jit(trainers[d]._rollout), lambda f: f(core, env_state, key)[1].reward),
               ("policy", lambda d: policy_only(trainers[d]), lambda f: f(core, env_state.obs, key)),
               ("act", lambda d: act_only(trainers[d]), lambda f: f(core, env_state, key))]

@@ -143,8 +143,11 @@ def unroll_keeping_last_next_obs(env, env_state, policy, key, unroll_length, ext
     that ``next_observation`` is stored for the unroll's last step only, as a time axis of
     length 1: ``next_observation[t]`` is ``observation[t + 1]`` up to the last step, and the
     loss reads it only there (the bootstrap value). Storing every step's next images as
-    well was a second copy of all pixels written during the rollout and transposed after it
-    (``tests/test_training.py`` checks the result against brax's unroll)."""
+    well was a second copy of all pixels written during the rollout, transposed after it,
+    and shuffled and shifted by every SGD pass. The training result is the same: the pixel
+    shift is one offset per sequence, drawn from the same key, so the kept step is shifted
+    as it was in the full sequence (``tests/test_training.py`` checks this unroll against
+    brax's, and the trainer against brax's ``ppo.train``)."""
 
     def f(carry, unused_t):
         state, current_key = carry
@@ -427,12 +430,8 @@ class PPOTrainer:
         normalizer_params = running_statistics.update(
             core.normalizer_params, _remove_pixels(data.observation), pmap_axis_name=self.axis
         )
-        # brax's loss reads next_observation only at the last step of each unroll (the
-        # bootstrap value); keeping just that step spares the SGD passes shuffling and
-        # shifting a second copy of every image. The result is the same: the pixel shift
-        # is one offset per sequence, drawn from the same key. (The rollout already keeps
-        # only that step; the slice is then a no-op, kept for data made by brax's unroll.)
-        data = data._replace(next_observation=jax.tree_util.tree_map(lambda x: x[:, -1:], data.next_observation))
+        # data.next_observation holds each unroll's last step only (the rollout's
+        # unroll_keeping_last_next_obs), the one step brax's loss reads
         (optimizer_state, params, _), loss_metrics = jax.lax.scan(
             functools.partial(self._sgd_step, data=data, normalizer_params=normalizer_params),
             (core.optimizer_state, core.params, key),
