@@ -7,6 +7,13 @@ it (state-only), and, in the same process on the same model, the raw ceiling of
 ``mujoco.mjx.warp.testspeed`` semantics: 10 physics steps + 1 BVH refit + 1 render per
 env step, nothing else. Prints a Markdown table and writes JSON to benchmarks/results/.
 Never asserts a speed.
+
+Actions: ``--actions zero`` (the default, as in every figure measured before 2026-12-14)
+holds the arm still, so the physics is a resting arm's; ``--actions uniform`` feeds each
+step fresh uniform actions in [-1, 1] (the same draws for every action space), the moving
+arm that ``ppo_step_breakdown.py``'s "env alone" phase times. ``--compare-action-spaces N``
+times every action space of the experiment at N worlds with both, which is what splits an
+action space's own cost from the cost of moving the arm.
 """
 
 from __future__ import annotations
@@ -22,15 +29,34 @@ from _common import device_name, save, table  # noqa: E402
 
 
 def timed(fn, state, action, steps):
+    """Seconds for ``steps`` calls of ``fn(state, action)`` after one warm-up call.
+    ``action`` is one array (every step the same) or a list of ``steps + 1`` arrays (the
+    first for the warm-up), already on the device so that no transfer is timed."""
     import jax
 
-    st = fn(state, action)  # compile / warm up
+    actions = action if isinstance(action, list) else [action] * (steps + 1)
+    st = fn(state, actions[0])  # compile / warm up
     jax.block_until_ready(st)
     t = time.perf_counter()
-    for _ in range(steps):
-        st = fn(st, action)
+    for i in range(steps):
+        st = fn(st, actions[i + 1])
     jax.block_until_ready(st)
     return time.perf_counter() - t
+
+
+def make_actions(kind: str, n: int, size: int, steps: int, seed: int = 0):
+    """The action input of :func:`timed`: zeros, or ``steps + 1`` uniform draws in [-1, 1]
+    from a fixed key (an action space with fewer dimensions reads the leading ones of the
+    same draws, so every space sees the same numbers)."""
+    import jax
+    import jax.numpy as jnp
+
+    if kind == "zero":
+        return jnp.zeros((n, size))
+    if kind != "uniform":
+        raise ValueError(f"--actions: unknown kind {kind!r}; valid: zero, uniform")
+    draws = jax.random.uniform(jax.random.PRNGKey(seed), (steps + 1, n, max(8, size)), minval=-1.0, maxval=1.0)
+    return [jax.block_until_ready(draws[i, :, :size]) for i in range(steps + 1)]
 
 
 def raw_ceiling(env, steps):
@@ -89,11 +115,13 @@ def main(argv=None):
     ap.add_argument("--no-raw", action="store_true")
     ap.add_argument("--testspeed", action="store_true", help="Also run mujoco.mjx.warp.testspeed on the scene.")
     ap.add_argument("--compare-action-spaces", type=int, default=0, metavar="N",
-                    help="Also time the env step (with render) of every action space of the experiment at N worlds.")
+                    help="Also time the env step (with render) of every action space of the experiment at N worlds, "
+                         "with zero and with uniform actions.")
+    ap.add_argument("--actions", choices=["zero", "uniform"], default="zero",
+                    help="Actions of the main table's env steps (zero: the arm at rest; uniform: a moving arm).")
     args = ap.parse_args(argv)
 
     import jax
-    import jax.numpy as jnp
 
     from actionbench.core.experiments import load_experiment
     from actionbench.plugins.backends.env_spec import make_env_spec
@@ -107,9 +135,9 @@ def main(argv=None):
             t0 = time.perf_counter()
             env = MJXEnv(spec, n, render=render)
             st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
-            a = jnp.zeros((n, env.action_size))
+            a = make_actions(args.actions, n, env.action_size, args.steps)
             dt = timed(env._step_jit, st, a, args.steps)
-            row = {"worlds": n, "render": render, "env_steps_per_s": n * args.steps / dt, "setup_s": time.perf_counter() - t0 - dt}
+            row = {"worlds": n, "render": render, "actions": args.actions, "env_steps_per_s": n * args.steps / dt, "setup_s": time.perf_counter() - t0 - dt}
             if not args.no_raw:
                 rdt = raw_ceiling(env, args.steps)
                 row["raw_steps_per_s"] = n * args.steps / rdt
@@ -133,24 +161,28 @@ def main(argv=None):
         for a in [x.kind for x in cfg.action_spaces]:
             env = MJXEnv(make_env_spec(cfg, a), n, render=True)
             st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
-            act = jnp.zeros((n, env.action_size))
-            dt = timed(env._step_jit, st, act, args.steps)
-            per_space.append({"action_space": a, "worlds": n, "env_steps_per_s": n * args.steps / dt, "ms_per_step": 1e3 * dt / args.steps})
-            print(table(per_space[-1:], list(per_space[-1])), flush=True)
+            for kind in ("zero", "uniform"):
+                act = make_actions(kind, n, env.action_size, args.steps)
+                dt = timed(env._step_jit, st, act, args.steps)
+                per_space.append({"action_space": a, "worlds": n, "actions": kind,
+                                  "env_steps_per_s": n * args.steps / dt, "ms_per_step": 1e3 * dt / args.steps})
+                print(table(per_space[-1:], list(per_space[-1])), flush=True)
             del env, st
-        base = min(r["ms_per_step"] for r in per_space)
-        for r in per_space:
-            r["added_ms_vs_fastest"] = r["ms_per_step"] - base
+        for kind in ("zero", "uniform"):  # compared within one kind of actions only
+            same = [r for r in per_space if r["actions"] == kind]
+            base = min(r["ms_per_step"] for r in same)
+            for r in same:
+                r["added_ms_vs_fastest"] = r["ms_per_step"] - base
     from actionbench.core.provenance import git_sha, package_versions
 
     payload = {"device": device_name(), "git_sha": git_sha(), "packages": package_versions(), "per_action_space": per_space, "experiment": args.experiment, "action_space": args.action_space, "steps": args.steps,
                "rows": rows, "note": "env step = 10 physics substeps (sim_dt 0.004, ctrl_dt 0.04) + task + IK/action space + 64x64 render"}
-    cols = ["worlds", "render", "env_steps_per_s", "raw_steps_per_s", "fraction_of_raw", "testspeed_physics_steps_per_s", "peak_gib"]
+    cols = ["worlds", "render", "actions", "env_steps_per_s", "raw_steps_per_s", "fraction_of_raw", "testspeed_physics_steps_per_s", "peak_gib"]
     print(f"\n# env throughput on {payload['device']}\n")
     print(table(rows, cols))
     if per_space:
         print("\n## cost of each action space (env step with render)\n")
-        print(table(per_space, ["action_space", "worlds", "env_steps_per_s", "ms_per_step", "added_ms_vs_fastest"]))
+        print(table(per_space, ["action_space", "worlds", "actions", "env_steps_per_s", "ms_per_step", "added_ms_vs_fastest"]))
     print("saved", save("env_throughput", payload))
 
 
