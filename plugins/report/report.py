@@ -983,7 +983,7 @@ def build_scaling(rep: Report) -> None:
 def _write_index(rep: Report) -> Path:
     cfg = rep.cfg
     lines = [f"# Report: {cfg.id}", "", f"{cfg.title} ({cfg.paper_ref})", "",
-             f"- config hash: `{rep.hash}`", f"- config: `{rep.cfg_path}`", f"- results: `{_rel(rep.results_root)}`",
+             f"- config hash: `{rep.hash}`", f"- config: `{_rel(rep.cfg_path) if rep.cfg_path else rep.cfg_path}`", f"- results: `{_rel(rep.results_root)}`",
              f"- manifest: `{rep.manifest_text}`", "", "## Files", ""]
     for name, path in rep.written.items():
         lines.append(f"- [{name}]({Path(path).name}) — {rep.descriptions.get(name, '')}")

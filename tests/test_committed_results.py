@@ -1,0 +1,88 @@
+"""The results committed with the package are the ones its shipped policies and training
+records give: a retrained policy shipped without its record, or a record changed without
+regenerating the report the README shows, fails here.
+
+- every shipped policy comes from the last evaluation of a record in ``docs/runs/seed0/``;
+- ``docs/reports/<figure>/`` rebuilds, from those records, into the same tables;
+- ``docs/reports/<table>/`` holds trials of exactly the shipped policies (the same identity
+  ``reproduce`` checks before it reuses a folder), and its report rebuilds the same tables.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from actionbench.core.experiments import load_experiment
+from actionbench.plugins.report.reproduce import backend_for, extra_runs, run_identity, trained_runs
+from actionbench.plugins.training.checkpoints import read_npz
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORDS = ROOT / "docs" / "runs" / "seed0"
+REPORTS = ROOT / "docs" / "reports"
+FIGURES = ["fig-pick-sim", "fig-push-sim", "fig-collision-jerk"]
+TABLES = ["table-real-pick", "table-real-push"]
+
+
+def _shipped():
+    out = []
+    for exp in TABLES:
+        cfg, _ = load_experiment(exp)
+        out += [pytest.param(r, id=f"{exp}-{r.action_space}") for r in trained_runs(cfg, "shipped", None)[0]]
+    return out
+
+
+@pytest.mark.parametrize("run", _shipped())
+def test_each_shipped_policy_is_the_last_evaluation_of_its_record(run):
+    _, meta = read_npz(run.checkpoint)
+    src = meta["source"]
+    record = RECORDS / src["experiment"] / "train" / src["action_space"] / f"seed{src['seed']}"
+    manifest = json.loads((record / "manifest.json").read_text())
+    assert manifest["config_hash"] == src["config_hash"], f"{run.checkpoint}: trained under another config than {record}"
+    with open(record / "metrics.csv", newline="") as f:
+        steps = [int(float(row["step"])) for row in csv.DictReader(f)]
+    assert steps[-1] == src["env_steps"], (
+        f"{run.checkpoint} is from step {src['env_steps']}, its record {record} ends at {steps[-1]}")
+
+
+def _tables(folder: Path) -> dict[str, list[dict]]:
+    """Every CSV of a report, without the column that names where the report was written."""
+    out = {}
+    for path in sorted(folder.glob("*.csv")):
+        with open(path, newline="") as f:
+            out[path.name] = [{k: v for k, v in row.items() if k != "manifest"} for row in csv.DictReader(f)]
+    return out
+
+
+def _rebuild(exp: str, results: Path, out: Path, monkeypatch, **kw) -> dict[str, list[dict]]:
+    from actionbench.plugins.report.report import report_command
+
+    monkeypatch.chdir(ROOT)  # the committed reports were written from the repo root
+    report_command(exp, results, out, **kw)
+    return _tables(out)
+
+
+@pytest.mark.parametrize("exp", FIGURES)
+def test_committed_figure_report_is_current(exp, tmp_path, monkeypatch):
+    committed = _tables(REPORTS / exp)
+    assert committed, f"docs/reports/{exp}/ has no tables"
+    assert (REPORTS / exp / "index.md").exists()
+    assert _rebuild(exp, RECORDS, tmp_path / exp, monkeypatch, partial=True) == committed, (
+        f"docs/reports/{exp}/ is stale: actionbench report {exp} --results docs/runs/seed0 --partial "
+        f"--out docs/reports/{exp}")
+
+
+@pytest.mark.parametrize("exp", TABLES)
+def test_committed_table_report_holds_trials_of_the_shipped_policies(exp, tmp_path, monkeypatch):
+    cfg, _ = load_experiment(exp)
+    backend = backend_for(cfg, "twin")
+    runs = trained_runs(cfg, "shipped", None)[0] + extra_runs(cfg)
+    fresh = f"actionbench reproduce {exp} --out docs/reports"
+    for run in runs:
+        folder = REPORTS / exp / "eval" / "twin" / run.name
+        assert (folder / "DONE").exists(), f"{folder}: no finished trials ({fresh})"
+        identity = json.loads((folder / "manifest.json").read_text())["identity"]
+        assert identity == run_identity(cfg, run, backend), f"{folder}: trials of another policy or config ({fresh})"
+    assert _rebuild(exp, REPORTS, tmp_path / exp, monkeypatch) == _tables(REPORTS / exp / "report"), (
+        f"docs/reports/{exp}/report/ does not match its trials ({fresh})")
