@@ -13,7 +13,9 @@ holds the arm still, so the physics is a resting arm's; ``--actions uniform`` fe
 step fresh uniform actions in [-1, 1] (the same draws for every action space), the moving
 arm that ``ppo_step_breakdown.py``'s "env alone" phase times. ``--compare-action-spaces N``
 times every action space of the experiment at N worlds with both, which is what splits an
-action space's own cost from the cost of moving the arm.
+action space's own cost from the cost of moving the arm. The raw ceiling always keeps the
+reset's controls (an arm at rest), so with ``--actions uniform`` its fraction also holds
+the cost of moving the arm.
 """
 
 from __future__ import annotations
