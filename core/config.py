@@ -362,7 +362,7 @@ def apply_overrides(data: dict[str, Any], overrides, source: str, reg: Registry 
                     + (f"; did you mean {hint[0]!r}?" if hint else "")
                     + f" (valid: {', '.join(sorted(fields))})"
                 )
-            sub = _field_type(sub, part)
+            sub = _field_type(sub, part, node.get(part) if isinstance(node, dict) else None)
             if i == len(parts) - 1:
                 node[part] = value
             else:
@@ -378,16 +378,29 @@ def _fields_of(tp):
     return None
 
 
-def _field_type(tp, name):
-    if isinstance(tp, type) and issubclass(tp, BaseModel):
-        ann = tp.model_fields[name].annotation
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            return ann
-        args = getattr(ann, "__args__", ())
-        for a in args:
-            if isinstance(a, type) and issubclass(a, BaseModel):
-                return a
-    return None
+def _field_type(tp, name, value=None):
+    """The model of field ``name`` of ``tp``, for checking the keys below it. A union of
+    plugin models (``evaluation.backend``: twin | sim | real) resolves by the ``kind`` the
+    data (``value``) or else the field's default names, so that ``--set
+    evaluation.backend.camera_latency_s=0`` is checked against the twin's fields when the
+    backend is the twin."""
+    if not (isinstance(tp, type) and issubclass(tp, BaseModel)):
+        return None
+    field = tp.model_fields[name]
+    ann = field.annotation
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return ann
+    members = [a for a in getattr(ann, "__args__", ()) if isinstance(a, type) and issubclass(a, BaseModel)]
+    if len(members) > 1:
+        kind = value.get("kind") if isinstance(value, dict) else None
+        if kind is None:
+            default = field.get_default(call_default_factory=True)
+            kind = getattr(default, "kind", None)
+        for m in members:
+            kind_field = m.model_fields.get("kind")
+            if kind_field is not None and kind in getattr(kind_field.annotation, "__args__", ()):
+                return m
+    return members[0] if members else None
 
 
 # -- identity ------------------------------------------------------------------------

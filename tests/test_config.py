@@ -134,6 +134,23 @@ def test_override_no_equals(tmp_path):
         load_config(write(tmp_path, BASE), ["ppo.learning_rate"])
 
 
+def test_override_of_a_plugin_union_checks_the_chosen_plugins_fields():
+    """evaluation.backend is a union (twin | sim | real): a key below it is checked against
+    the backend the config chose, not the union's first member (until 2026-12-14 every
+    twin setting was refused with the real backend's keys listed)."""
+    from actionbench.core.experiments import load_experiment
+
+    _, path = load_experiment("table-real-push")  # backend: twin
+    cfg = load_config(path, ["evaluation.backend.camera_latency_s=0.0"])
+    assert cfg.evaluation.backend.kind == "twin" and cfg.evaluation.backend.camera_latency_s == 0.0
+    with pytest.raises(ConfigError) as exc:
+        load_config(path, ["evaluation.backend.robot_ip=10.0.0.2"])
+    assert "unknown key 'robot_ip'" in str(exc.value) and "command_latency_s" in str(exc.value)
+    # an override that switches the plugin first: the keys after it are the new plugin's
+    cfg = load_config(path, ["evaluation.backend.kind=sim", "evaluation.backend.num_worlds=4"])
+    assert cfg.evaluation.backend.kind == "sim" and cfg.evaluation.backend.num_worlds == 4
+
+
 def test_override_applies(tmp_path):
     cfg = load_config(write(tmp_path, BASE), ["ppo.learning_rate=3e-4", "seeds=[3]"])
     assert cfg.ppo.learning_rate == 3e-4 and cfg.seeds == [3]

@@ -1,0 +1,140 @@
+"""Where one policy's sim-to-twin gap comes from: the protocol's trials with one difference
+between the sim backend and the twin taken away at a time.
+
+    python benchmarks/transfer_gap_ablation.py --experiment table-real-push --action-space ee_pose_velocity
+    python benchmarks/transfer_gap_ablation.py --experiment table-real-pick --action-space ee_pose_velocity --episodes 6
+
+The reproduce tables run a policy on the sim backend with its *training* action space, and
+on the twin (and the real robot) with the *evaluation's* action scale (the paper's "Real"
+column, e.g. xdot 0.05 -> 0.01) and increments added to the *measured* pose, as the
+paper's robot code does; the twin also adds a command latency, a camera latency and its
+own controllers. So a policy that works on one and not the other may fail for any of those
+reasons. The variants, all on the same start poses with the same policy:
+
+  twin (protocol)                      the table's row
+  twin, training scale                 the training action scale, still the measured base
+  twin, training scale and base        ... and the training base (the integrated target), where the space has one
+  twin, training action space, no latencies   ... and command_latency_s = camera_latency_s = 0
+  sim, protocol action space           the sim backend with the twin's action scale and base
+  sim (training action space)          the `--backend sim` row
+
+What stays different in the last twin row is the twin itself (emulated 1 kHz impedance and
+velocity controllers instead of MuJoCo's actuators, a 640x480 camera image resized by the
+real pipeline instead of the 64x64 batch render, MuJoCo C instead of MJX-Warp, blocking
+gripper calls). Prints a Markdown table per variant and saves JSON (benchmarks/results/, or
+$ACTIONBENCH_BENCH_OUT). CPU: ~10 s per twin trial, ~15 s per sim trial (2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from _common import device_name, save, slug, table  # noqa: E402
+
+TWIN_VARIANTS = [
+    # (name, backend, action space taken from: "protocol" | "scale" | "training", backend overrides)
+    ("twin (protocol)", "twin", "protocol", []),
+    ("twin, training scale", "twin", "scale", []),
+    ("twin, training scale and base", "twin", "training", []),
+    ("twin, training action space, no latencies", "twin", "training",
+     ["evaluation.backend.command_latency_s=0.0", "evaluation.backend.camera_latency_s=0.0"]),
+]
+SIM_VARIANTS = [
+    ("sim, protocol action space", "sim", "protocol", []),
+    ("sim (training action space)", "sim", "training", []),
+]
+
+
+def variant_spec(cfg, space: str, which: str):
+    """The env spec of one variant: the protocol's (evaluation scale + measured base, as
+    ``reproduce`` gives the twin), the training one (as it gives the sim backend), or the
+    training scale with the protocol's base."""
+    from actionbench.plugins.backends.env_spec import find_action_space_params, make_env_spec
+
+    ev = cfg.evaluation
+    ee_x_min = ev.ee_x_min.get(space)
+    params = find_action_space_params(cfg, space)
+    measured = {"base": "measured"} if "base" in type(params).model_fields else None
+    if which == "training":
+        return make_env_spec(cfg, space, ee_x_min=ee_x_min)
+    if which == "scale":
+        return make_env_spec(cfg, space, ee_x_min=ee_x_min, param_updates=measured)
+    if which == "protocol":
+        return make_env_spec(cfg, space, scale=ev.action_scales.get(space), ee_x_min=ee_x_min, param_updates=measured)
+    raise ValueError(f"unknown action space variant {which!r}")
+
+
+def summarize(rows: list[dict], task_kind: str) -> dict:
+    def col(name):
+        return [float(r[name]) for r in rows if r.get(name) not in (None, "")]
+
+    out = {"trials": len(rows), "terminations": {}}
+    for r in rows:
+        out["terminations"][r["termination"]] = out["terminations"].get(r["termination"], 0) + 1
+    for name in ("success", "pushed_distance_m", "net_displacement_m", "cube_collision_steps", "failed_grasps", "jerk_mean"):
+        vals = col(name)
+        if vals:
+            out[f"{name}_median"] = statistics.median(vals)
+            out[f"{name}_mean"] = statistics.fmean(vals)
+    out["headline"] = "success_mean" if task_kind == "PandaPickCuboid" else "pushed_distance_m_median"
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--experiment", default="table-real-push")
+    ap.add_argument("--action-space", default="ee_pose_velocity")
+    ap.add_argument("--checkpoint", default=None, help="A policy file (default: the shipped policy of the task and space).")
+    ap.add_argument("--episodes", type=int, default=None, help="The first N start poses (default: all of the protocol's).")
+    ap.add_argument("--no-sim", action="store_true", help="Twin variants only (the sim backend compiles MJX first).")
+    args = ap.parse_args(argv)
+
+    from actionbench.core.config import load_config
+    from actionbench.core.experiments import load_experiment
+    from actionbench.core.provenance import git_sha, package_versions
+    from actionbench.plugins.backends.episode_loop import start_poses
+    from actionbench.plugins.report.reproduce import PolicyRun, backend_for, make_policy, trained_runs
+
+    cfg, cfg_path = load_experiment(args.experiment)
+    if args.checkpoint:
+        run = PolicyRun(f"{args.action_space}-file", args.action_space, None, Path(args.checkpoint), "checkpoint")
+    else:
+        shipped = [r for r in trained_runs(cfg, "shipped", None)[0] if r.action_space == args.action_space]
+        if not shipped:
+            raise SystemExit(f"{args.experiment}: no shipped policy for {args.action_space!r}")
+        run = shipped[0]
+    episodes = start_poses(cfg)[: args.episodes] if args.episodes else start_poses(cfg)
+    variants = TWIN_VARIANTS + ([] if args.no_sim else SIM_VARIANTS)
+    results = []
+    for name, backend_name, which, overrides in variants:
+        vcfg = load_config(cfg_path, overrides) if overrides else cfg
+        spec = variant_spec(vcfg, args.action_space, which)
+        backend = backend_for(vcfg, backend_name)
+        policy = make_policy(run, spec)
+        rows, t0 = [], time.perf_counter()
+        backend.run_episodes(spec, policy, episodes, rows.append)
+        s = summarize(rows, cfg.task.kind)
+        s.update(variant=name, backend=backend_name, action_space_from=which, overrides=overrides,
+                 scale=spec.action_space.params.scale, base=getattr(spec.action_space.params, "base", None),
+                 wall_s=time.perf_counter() - t0)
+        results.append({"summary": s, "episodes": rows})
+        print(table([s], ["variant", "scale", "base", "trials", s["headline"], "net_displacement_m_median",
+                          "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "wall_s"]), flush=True)
+    payload = {"experiment": args.experiment, "action_space": args.action_space, "policy": str(run.checkpoint),
+               "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
+               "variants": results}
+    cols = ["variant", "scale", "base", "trials", "success_mean", "pushed_distance_m_median", "net_displacement_m_median",
+            "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "terminations"]
+    print(f"\n# {args.experiment}, {args.action_space}: sim-to-twin gap, one difference at a time\n")
+    print(table([r["summary"] for r in results], cols))
+    print("saved", save(f"transfer_gap_ablation-{args.experiment}-{slug(args.action_space)}", payload))
+
+
+if __name__ == "__main__":
+    main()
