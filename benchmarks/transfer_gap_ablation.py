@@ -15,19 +15,29 @@ reasons. The variants, all on the same start poses with the same policy:
   twin, training scale                 the training action scale, still the measured base
   twin, training scale and base        ... and the training base (the integrated target), where the space has one
   twin, training action space, no latencies   ... and command_latency_s = camera_latency_s = 0
+  twin, ..., sim's actuators           ... and the twin's joint controllers given the sim's
+                                       actuator gains (position kp/kv, velocity kv) with the
+                                       model's passive joint damping left on (40 N m s/rad on
+                                       joints 1-4, 2 on 5-7): the sim's actuator dynamics
+  twin (protocol), sim's actuators     the protocol with only the actuators changed
+  twin, training action space, sim's actuators   ... with the latencies kept
   sim, protocol action space           the sim backend with the twin's action scale and base
   sim (training action space)          the `--backend sim` row
 
-What stays different in the last twin row is the twin itself (emulated 1 kHz impedance and
-velocity controllers instead of MuJoCo's actuators, a 640x480 camera image resized by the
-real pipeline instead of the 64x64 batch render, MuJoCo C instead of MJX-Warp, blocking
-gripper calls). Prints a Markdown table per variant and saves JSON (benchmarks/results/, or
+Why the actuators: in the reference's sim model a joint velocity command meets the
+velocity actuator's gain and the joint's passive damping, so it settles at kv / (kv + d)
+of its target (1/3 on joints 1-2, 1/11 on joints 3-4, 1/2 on 5-7); the twin, like the
+robot's own controller, tracks the target (docs/deviations.md). What stays different in
+the last twin row is the twin itself (1 kHz controllers evaluated in Python, a 640x480
+camera image resized by the real pipeline instead of the 64x64 batch render, MuJoCo C
+instead of MJX-Warp, blocking gripper calls, torque clipping). Prints a Markdown table per variant and saves JSON (benchmarks/results/, or
 $ACTIONBENCH_BENCH_OUT). CPU: ~10 s per twin trial, ~15 s per sim trial (2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import sys
 import time
@@ -37,18 +47,47 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _common import device_name, save, slug, table  # noqa: E402
 
+NO_LATENCY = ["evaluation.backend.command_latency_s=0.0", "evaluation.backend.camera_latency_s=0.0"]
+SIM_ACTUATORS = "sim actuators"  # marker: overrides built from the config's robot section, see sim_actuator_overrides
 TWIN_VARIANTS = [
     # (name, backend, action space taken from: "protocol" | "scale" | "training", backend overrides)
     ("twin (protocol)", "twin", "protocol", []),
     ("twin, training scale", "twin", "scale", []),
     ("twin, training scale and base", "twin", "training", []),
-    ("twin, training action space, no latencies", "twin", "training",
-     ["evaluation.backend.command_latency_s=0.0", "evaluation.backend.camera_latency_s=0.0"]),
+    ("twin, training action space, no latencies", "twin", "training", NO_LATENCY),
+    ("twin, training action space, no latencies, sim's actuators", "twin", "training", NO_LATENCY + [SIM_ACTUATORS]),
+    # and each of the three changes of the row above alone, from the protocol
+    ("twin (protocol), sim's actuators", "twin", "protocol", [SIM_ACTUATORS]),
+    ("twin, training action space, sim's actuators", "twin", "training", [SIM_ACTUATORS]),
 ]
 SIM_VARIANTS = [
     ("sim, protocol action space", "sim", "protocol", []),
     ("sim (training action space)", "sim", "training", []),
 ]
+
+
+def sim_actuator_overrides(cfg) -> list[str]:
+    """The twin's joint controllers with the sim actuators' gains (``robot.*_actuator``)."""
+    def tup(v):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+
+    pos, vel = cfg.robot.position_actuator, cfg.robot.velocity_actuator
+    return [f"evaluation.backend.impedance_k={tup(pos.kp)}", f"evaluation.backend.impedance_d={tup(pos.kv)}",
+            f"evaluation.backend.velocity_kv={tup(vel.kv)}"]
+
+
+@contextlib.contextmanager
+def passive_joint_damping(keep: bool):
+    """Leave the model's passive arm joint damping on in the twin (it removes it, as the
+    robot's controller compensates its friction) while the block runs."""
+    from actionbench.plugins.backends.twin_io import TwinRobotIO
+
+    old = TwinRobotIO.arm_passive_damping
+    TwinRobotIO.arm_passive_damping = None if keep else old
+    try:
+        yield
+    finally:
+        TwinRobotIO.arm_passive_damping = old
 
 
 def variant_spec(cfg, space: str, which: str):
@@ -93,6 +132,8 @@ def main(argv=None):
     ap.add_argument("--checkpoint", default=None, help="A policy file (default: the shipped policy of the task and space).")
     ap.add_argument("--episodes", type=int, default=None, help="The first N start poses (default: all of the protocol's).")
     ap.add_argument("--no-sim", action="store_true", help="Twin variants only (the sim backend compiles MJX first).")
+    ap.add_argument("--variants", type=int, nargs="+", default=None, metavar="I",
+                    help="Only these variants, by their 0-based place in the list above.")
     args = ap.parse_args(argv)
 
     from actionbench.core.config import load_config
@@ -111,16 +152,22 @@ def main(argv=None):
         run = shipped[0]
     episodes = start_poses(cfg)[: args.episodes] if args.episodes else start_poses(cfg)
     variants = TWIN_VARIANTS + ([] if args.no_sim else SIM_VARIANTS)
+    if args.variants is not None:
+        variants = [v for i, v in enumerate(TWIN_VARIANTS + SIM_VARIANTS) if i in set(args.variants)]
     results = []
     for name, backend_name, which, overrides in variants:
+        sim_actuators = SIM_ACTUATORS in overrides
+        overrides = [o for o in overrides if o != SIM_ACTUATORS] + (sim_actuator_overrides(cfg) if sim_actuators else [])
         vcfg = load_config(cfg_path, overrides) if overrides else cfg
         spec = variant_spec(vcfg, args.action_space, which)
         backend = backend_for(vcfg, backend_name)
         policy = make_policy(run, spec)
         rows, t0 = [], time.perf_counter()
-        backend.run_episodes(spec, policy, episodes, rows.append)
+        with passive_joint_damping(keep=sim_actuators):
+            backend.run_episodes(spec, policy, episodes, rows.append)
         s = summarize(rows, cfg.task.kind)
         s.update(variant=name, backend=backend_name, action_space_from=which, overrides=overrides,
+                 passive_joint_damping="model's" if sim_actuators else ("removed" if backend_name == "twin" else "model's"),
                  scale=spec.action_space.params.scale, base=getattr(spec.action_space.params, "base", None),
                  wall_s=time.perf_counter() - t0)
         results.append({"summary": s, "episodes": rows})

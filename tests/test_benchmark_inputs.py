@@ -59,3 +59,41 @@ def test_timed_feeds_each_step_its_own_action(env_throughput):
     seen.clear()
     env_throughput.timed(fn, 0, actions[0], steps=3)  # one array: the same every step
     assert len(seen) == 4 and all(a is actions[0] for a in seen)
+
+
+@pytest.fixture(scope="module")
+def ablation():
+    return _load("transfer_gap_ablation")
+
+
+def test_ablation_variants_change_what_they_say(ablation):
+    """protocol: the evaluation's scale and the measured base (what reproduce gives the twin);
+    training: the training action space (what it gives the sim backend); scale: the
+    training scale with the measured base."""
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.report.reproduce import protocol_env_spec
+
+    cfg, _ = load_experiment("table-real-push")
+    space = "ee_pose_velocity"
+    got = {w: ablation.variant_spec(cfg, space, w).action_space.params for w in ("protocol", "scale", "training")}
+    assert got["protocol"] == protocol_env_spec(cfg, space, "twin").action_space.params
+    assert got["training"] == protocol_env_spec(cfg, space, "sim").action_space.params
+    assert (got["protocol"].scale, got["protocol"].base) == (cfg.evaluation.action_scales[space], "measured")
+    assert (got["scale"].scale, got["scale"].base) == (got["training"].scale, "measured")
+    assert got["training"].base != "measured"
+
+
+def test_ablation_sim_actuators_are_the_configs_actuator_gains(ablation):
+    from actionbench.core.config import load_config
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.backends.twin_io import TwinRobotIO
+
+    cfg, path = load_experiment("table-real-pick")
+    b = load_config(path, ablation.sim_actuator_overrides(cfg)).evaluation.backend
+    assert b.kind == "twin"
+    assert b.impedance_k == cfg.robot.position_actuator.kp and b.impedance_d == cfg.robot.position_actuator.kv
+    assert b.velocity_kv == cfg.robot.velocity_actuator.kv
+    before = TwinRobotIO.arm_passive_damping
+    with ablation.passive_joint_damping(keep=True):
+        assert TwinRobotIO.arm_passive_damping is None  # the model's joint damping stays on
+    assert TwinRobotIO.arm_passive_damping == before
