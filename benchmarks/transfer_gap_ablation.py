@@ -56,7 +56,7 @@ TWIN_VARIANTS = [
     ("twin, training scale and base", "twin", "training", []),
     ("twin, training action space, no latencies", "twin", "training", NO_LATENCY),
     ("twin, training action space, no latencies, sim's actuators", "twin", "training", NO_LATENCY + [SIM_ACTUATORS]),
-    # and each of the three changes of the row above alone, from the protocol
+    # the sim's actuators with the protocol's action space, and with the training one but the latencies kept
     ("twin (protocol), sim's actuators", "twin", "protocol", [SIM_ACTUATORS]),
     ("twin, training action space, sim's actuators", "twin", "training", [SIM_ACTUATORS]),
 ]
