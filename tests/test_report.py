@@ -479,3 +479,22 @@ def test_recorded_results_match_the_generator(tmp_path):
         q = tmp_path / "mini" / p.relative_to(MINI)
         assert q.read_bytes() == p.read_bytes(), p
     assert sum(p.stat().st_size for p in MINI.rglob("*") if p.is_file()) < 200_000
+
+
+def test_a_flat_episode_length_is_left_out_and_a_varying_one_kept():
+    """push never ends early: its length panel would be a flat line at 200 (noted, left out);
+    pick's episodes end at success, so its length is a curve worth drawing."""
+    from types import SimpleNamespace
+
+    from actionbench.plugins.report.report import _curve_metrics
+
+    def runs(lengths):
+        m = {"eval/episode_reward": np.array([1.0, 2.0]), "eval/episode_success": np.array([0.0, 0.5]),
+             "eval/episode_length": np.array(lengths), "eval/pushed_distance": np.array([0.0, 0.1])}
+        return {"joint_velocity": [SimpleNamespace(metrics=m)]}
+
+    rep = SimpleNamespace(notes=[])
+    assert "eval/episode_length" not in _curve_metrics(None, runs([200.0, 200.0]), rep)
+    assert any("200 in every evaluation" in n for n in rep.notes)
+    rep = SimpleNamespace(notes=[])
+    assert "eval/episode_length" in _curve_metrics(None, runs([150.0, 40.0]), rep) and not rep.notes

@@ -735,7 +735,8 @@ def final_table(rep: Report, name: str, title: str, groups: list[tuple[str, Any,
 
 def _curve_metrics(cfg, runs, rep: Report) -> list[str]:
     """Return, success rate and episode length; a metric with no finite value in any run is
-    left out, and so is a success rate that is zero everywhere (PandaPushCuboid has no
+    left out, and so are an episode length that is the same everywhere (no early
+    termination) and a success rate that is zero everywhere (PandaPushCuboid has no
     success flag; the paper's push figure shows the return only). A task without a success
     flag gets the pushed distance instead, its measure in the paper's tables (an addition
     to the paper's push figure: the return alone does not say whether the cuboid moved)."""
@@ -751,6 +752,11 @@ def _curve_metrics(cfg, runs, rep: Report) -> list[str]:
         elif m == "eval/episode_success" and not np.any(finite):
             no_success = True
             rep.notes.append(f"{CURVES[m][0]}: {m} is 0 in every evaluation of every run (no success flag?); panel left out")
+        elif m == "eval/episode_length" and finite.size > 1 and np.all(finite == finite[0]):
+            # a task without early termination (push: every episode runs its 200 steps)
+            # would draw a flat line and fill a table column with one number; the note says it
+            rep.notes.append(f"{CURVES[m][0]}: {m} is {finite[0]:g} in every evaluation of every run "
+                             "(no episode ends early); panel left out")
         else:
             out.append(m)
     return out
