@@ -37,6 +37,7 @@ $ACTIONBENCH_BENCH_OUT). CPU: ~10 s per twin trial, ~15 s per sim trial (2 cores
 from __future__ import annotations
 
 import argparse
+import collections
 import contextlib
 import statistics
 import sys
@@ -48,21 +49,20 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import device_name, save, slug, table  # noqa: E402
 
 NO_LATENCY = ["evaluation.backend.command_latency_s=0.0", "evaluation.backend.camera_latency_s=0.0"]
-SIM_ACTUATORS = "sim actuators"  # marker: overrides built from the config's robot section, see sim_actuator_overrides
 TWIN_VARIANTS = [
-    # (name, backend, action space taken from: "protocol" | "scale" | "training", backend overrides)
-    ("twin (protocol)", "twin", "protocol", []),
-    ("twin, training scale", "twin", "scale", []),
-    ("twin, training scale and base", "twin", "training", []),
-    ("twin, training action space, no latencies", "twin", "training", NO_LATENCY),
-    ("twin, training action space, no latencies, sim's actuators", "twin", "training", NO_LATENCY + [SIM_ACTUATORS]),
+    # (name, backend, action space taken from: "protocol" | "scale" | "training", no latencies, sim's actuators)
+    ("twin (protocol)", "twin", "protocol", False, False),
+    ("twin, training scale", "twin", "scale", False, False),
+    ("twin, training scale and base", "twin", "training", False, False),
+    ("twin, training action space, no latencies", "twin", "training", True, False),
+    ("twin, training action space, no latencies, sim's actuators", "twin", "training", True, True),
     # the sim's actuators with the protocol's action space, and with the training one but the latencies kept
-    ("twin (protocol), sim's actuators", "twin", "protocol", [SIM_ACTUATORS]),
-    ("twin, training action space, sim's actuators", "twin", "training", [SIM_ACTUATORS]),
+    ("twin (protocol), sim's actuators", "twin", "protocol", False, True),
+    ("twin, training action space, sim's actuators", "twin", "training", False, True),
 ]
 SIM_VARIANTS = [
-    ("sim, protocol action space", "sim", "protocol", []),
-    ("sim (training action space)", "sim", "training", []),
+    ("sim, protocol action space", "sim", "protocol", False, False),
+    ("sim (training action space)", "sim", "training", False, False),
 ]
 
 
@@ -91,31 +91,26 @@ def passive_joint_damping(keep: bool):
 
 
 def variant_spec(cfg, space: str, which: str):
-    """The env spec of one variant: the protocol's (evaluation scale + measured base, as
-    ``reproduce`` gives the twin), the training one (as it gives the sim backend), or the
-    training scale with the protocol's base."""
-    from actionbench.plugins.backends.env_spec import find_action_space_params, make_env_spec
+    """The env spec of one variant: the protocol's (evaluation scale + measured base:
+    ``protocol_env_spec`` for the twin), the training one (``protocol_env_spec`` for the sim
+    backend), or the protocol's without its evaluation scale for ``space`` (the training
+    scale with the measured base)."""
+    from actionbench.plugins.report.reproduce import protocol_env_spec
 
-    ev = cfg.evaluation
-    ee_x_min = ev.ee_x_min.get(space)
-    params = find_action_space_params(cfg, space)
-    measured = {"base": "measured"} if "base" in type(params).model_fields else None
-    if which == "training":
-        return make_env_spec(cfg, space, ee_x_min=ee_x_min)
     if which == "scale":
-        return make_env_spec(cfg, space, ee_x_min=ee_x_min, param_updates=measured)
-    if which == "protocol":
-        return make_env_spec(cfg, space, scale=ev.action_scales.get(space), ee_x_min=ee_x_min, param_updates=measured)
-    raise ValueError(f"unknown action space variant {which!r}")
+        ev = cfg.evaluation
+        scales = {k: v for k, v in ev.action_scales.items() if k != space}
+        cfg = cfg.model_copy(update={"evaluation": ev.model_copy(update={"action_scales": scales})})
+    elif which not in ("protocol", "training"):
+        raise ValueError(f"unknown action space variant {which!r}")
+    return protocol_env_spec(cfg, space, "sim" if which == "training" else "twin")
 
 
 def summarize(rows: list[dict], task_kind: str) -> dict:
     def col(name):
         return [float(r[name]) for r in rows if r.get(name) not in (None, "")]
 
-    out = {"trials": len(rows), "terminations": {}}
-    for r in rows:
-        out["terminations"][r["termination"]] = out["terminations"].get(r["termination"], 0) + 1
+    out = {"trials": len(rows), "terminations": dict(collections.Counter(r["termination"] for r in rows))}
     for name in ("success", "pushed_distance_m", "net_displacement_m", "cube_collision_steps", "failed_grasps", "jerk_mean"):
         vals = col(name)
         if vals:
@@ -155,9 +150,8 @@ def main(argv=None):
     if args.variants is not None:
         variants = [v for i, v in enumerate(TWIN_VARIANTS + SIM_VARIANTS) if i in set(args.variants)]
     results = []
-    for name, backend_name, which, overrides in variants:
-        sim_actuators = SIM_ACTUATORS in overrides
-        overrides = [o for o in overrides if o != SIM_ACTUATORS] + (sim_actuator_overrides(cfg) if sim_actuators else [])
+    for name, backend_name, which, no_latency, sim_actuators in variants:
+        overrides = (NO_LATENCY if no_latency else []) + (sim_actuator_overrides(cfg) if sim_actuators else [])
         vcfg = load_config(cfg_path, overrides) if overrides else cfg
         spec = variant_spec(vcfg, args.action_space, which)
         backend = backend_for(vcfg, backend_name)
@@ -167,7 +161,7 @@ def main(argv=None):
             backend.run_episodes(spec, policy, episodes, rows.append)
         s = summarize(rows, cfg.task.kind)
         s.update(variant=name, backend=backend_name, action_space_from=which, overrides=overrides,
-                 passive_joint_damping="model's" if sim_actuators else ("removed" if backend_name == "twin" else "model's"),
+                 passive_joint_damping="removed" if backend_name == "twin" and not sim_actuators else "model's",
                  scale=spec.action_space.params.scale, base=getattr(spec.action_space.params, "base", None),
                  wall_s=time.perf_counter() - t0)
         results.append({"summary": s, "episodes": rows})
