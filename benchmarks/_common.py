@@ -39,6 +39,9 @@ ENCODER_VARIANTS = {
     "bfloat16": ["ppo.conv_dtype=bfloat16"],
     "s2d-float32": ["ppo.conv1_space_to_depth=true"],
     "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
+    # the loss's policy and value encoders in one pass (ppo.encoder_fusion), on top of both options
+    "fused-s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=grouped"],
+    "fusedbd-s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=block_diagonal"],
 }
 
 #: PPO overrides of the benchmarks' ``--tiny`` CPU checks: a batch a few envs can fill

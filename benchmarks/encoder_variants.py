@@ -27,7 +27,11 @@ for these variants of the same networks and parameters:
   and 4x4, stride 2) computed as equivalent 2x2 stride-1 convolutions on space-to-depth
   rearranged inputs (4x4 blocks of 48 channels, 2x2 blocks of 128; ``plugins/training/encoders.py``). Exact up to the order
   of the sums: the outputs are compared with the unmodified networks on every run
-  (``max |diff|`` column) and the run fails above 1e-3 for ``s2d-float32``.
+  (``max |diff|`` column) and the run fails above 1e-3 for ``s2d-float32``;
+- ``fused-s2d-bfloat16`` / ``fusedbd-s2d-bfloat16``: both options above with
+  ``ppo.encoder_fusion=grouped`` / ``block_diagonal``: the ``grad`` row's policy and value
+  encoders evaluated together (one convolution per layer; ``encoders.fused_policy_value``),
+  as the trainer's loss does; the policy pass is the unfused one (the rollout's).
 
 Prints a table (ms per call, speed-up vs float32) and saves
 ``benchmarks/results/encoder_variants-<card>.json`` after every measurement. Never asserts
@@ -44,7 +48,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16")
+VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16", "fused-s2d-bfloat16", "fusedbd-s2d-bfloat16")
+FUSION = {"fused": "grouped", "fusedbd": "block_diagonal"}
 
 
 def main(argv=None) -> int:
@@ -88,13 +93,21 @@ def main(argv=None) -> int:
     normalizer = P.normalizer_template(obs_size)
     params = (base.policy_network.init(k_init), base.value_network.init(k_init))
 
-    def nets(variant):
-        return P.make_networks({**P.network_config(obs_size, 8, cfg.ppo),
-                                "conv_dtype": "bfloat16" if variant.endswith("bfloat16") else "float32",
-                                "conv1_space_to_depth": variant.startswith("s2d")})
+    def netcfg(variant):
+        return {**P.network_config(obs_size, 8, cfg.ppo), "conv_dtype": "bfloat16" if variant.endswith("bfloat16") else "float32",
+                "conv1_space_to_depth": "s2d" in variant}
 
-    def outputs(n, o):
-        return n.policy_network.apply(normalizer, params[0], o), n.value_network.apply(normalizer, params[1], o)
+    def both(variant, n):
+        """(normalizer, policy params, value params, obs) -> both outputs, fused or not"""
+        fusion = FUSION.get(variant.split("-")[0])
+        if fusion:
+            from actionbench.plugins.training.encoders import fused_policy_value
+
+            return fused_policy_value(netcfg(variant), fusion)
+        return lambda nz, pp, vp, o: (n.policy_network.apply(nz, pp, o), n.value_network.apply(nz, vp, o))
+
+    def outputs(n, o, variant="float32"):
+        return both(variant, n)(normalizer, params[0], params[1], o)
 
     ref = jax.jit(lambda o: outputs(base, o))(obs)
     raw: dict = {}
@@ -108,17 +121,17 @@ def main(argv=None) -> int:
             "git_sha": git_sha(), "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
 
     for variant in a.variants:
-        n = nets(variant)
-        got = jax.jit(lambda o: outputs(n, o))(obs)
+        n = P.make_networks(netcfg(variant))
+        fn = both(variant, n)
+        got = jax.jit(lambda o: fn(normalizer, params[0], params[1], o))(obs)
         diff = max(float(jnp.max(jnp.abs(g - r))) for g, r in zip(got, ref))
         exact_tol = 1e-3 if variant.startswith("s2d-float32") else None
         if exact_tol is not None and diff > exact_tol:
             raise SystemExit(f"{variant}: outputs differ from brax's networks by {diff:.3g} > {exact_tol}: not equivalent")
         r = raw[variant] = {"max_abs_diff_vs_float32": diff}
 
-        def loss(p, o):
-            pol = n.policy_network.apply(normalizer, p[0], o)
-            val = n.value_network.apply(normalizer, p[1], o)
+        def loss(p, o, fn=fn):
+            pol, val = fn(normalizer, p[0], p[1], o)
             return jnp.sum(pol) + jnp.sum(val)
 
         grad = jax.jit(jax.value_and_grad(loss))

@@ -17,7 +17,9 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both;
   ``ours:N:gather``: with ``ppo.pixel_shift=gather`` set explicitly (brax's pixel shift as one
   gather, the same images; the default since 2026-12-14), ``ours:N:braxshift``: with brax's
-  pad-and-crop shift; variants combine with ``+``, e.g. ``ours:1024:bf16s2d+braxshift``.
+  pad-and-crop shift; ``ours:N:fuse`` / ``ours:N:fusebd``: the loss's policy and value
+  encoders in one pass (``ppo.encoder_fusion=grouped`` / ``block_diagonal``); variants
+  combine with ``+``, e.g. ``ours:1024:bf16s2d+braxshift``, ``ours:1024:bf16s2d+fuse``.
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -53,7 +55,8 @@ from _common import ENCODER_VARIANTS  # noqa: E402
 # ours:N:<variant> parts: the paper's setting with the opt-in encoder options named
 VARIANTS = {"bf16": ENCODER_VARIANTS["bfloat16"], "s2d": ENCODER_VARIANTS["s2d-float32"],
             "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"], "gather": ["ppo.pixel_shift=gather"],
-            "braxshift": ["ppo.pixel_shift=brax"]}
+            "braxshift": ["ppo.pixel_shift=brax"], "fuse": ["ppo.encoder_fusion=grouped"],
+            "fusebd": ["ppo.encoder_fusion=block_diagonal"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 
 

@@ -102,6 +102,13 @@ class PPOConfig(Section):
         "as the equivalent 2x2 stride-1 convolutions on 4x4 and 2x2 space-to-depth blocks: the same function up "
         "to the order of the sums, a speed option (plugins/training/encoders.py).",
     )
+    encoder_fusion: Literal["none", "grouped", "block_diagonal"] = Field(
+        "none",
+        description="In the loss, where the policy and the value function read the same images, compute their "
+        "two encoders together, one convolution per layer: 'grouped' (2-group convolutions) or 'block_diagonal' "
+        "(one dense kernel with zeros between the two). The same function up to the order of the sums, a speed "
+        "option (plugins/training/encoders.py::fused_policy_value); the networks and exported policies are unchanged.",
+    )
 
     @model_validator(mode="after")
     def _divisible(self):
@@ -409,7 +416,8 @@ def _field_type(tp, name, value=None):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False,
+                                            ("ppo", "encoder_fusion"): "none"}
 
 #: fields that choose how a result is computed, not what it is (bit-identical either way,
 #: tested): never part of a hash, so switching one neither changes a config's hash nor stops

@@ -541,6 +541,97 @@ class TexturedToyEnv(ToyEnv):
         return {**obs, "pixels/view_0": obs["pixels/view_0"] * tex}
 
 
+@pytest.mark.parametrize("fusion", ["grouped", "block_diagonal"])
+@pytest.mark.parametrize("conv_dtype,s2d", [("float32", False), ("float32", True), ("bfloat16", True)])
+def test_fused_encoders_are_both_networks(fusion, conv_dtype, s2d):
+    """``encoders.fused_policy_value``: the policy's and the value's outputs and their
+    gradients (every parameter) of brax's two networks with the same description, over
+    ``[T, B]`` observations as brax's loss passes them; float32 to 1e-5, bf16 within its
+    rounding. The fused pass runs one convolution per layer, not two."""
+    from actionbench.plugins.training import encoders
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    n = 4
+    cfg = toy_ppo_cfg(num_envs=n, num_eval_envs=n, batch_size=n, num_minibatches=2, unroll_length=4,
+                      conv_dtype=conv_dtype, conv1_space_to_depth=s2d)
+    env = ToyEnv(n, size=16)
+    trainer = PPOTrainer(env, None, cfg)
+    state = trainer.init(seed=0)
+    obs = dict(env.reset(jax.random.split(jax.random.PRNGKey(1), n)).obs)
+    obs = {k: jnp.stack([v] * 3) for k, v in obs.items()}  # [T=3, B=4, ...]
+    obs.update({k: jax.random.uniform(jax.random.PRNGKey(2), v.shape) for k, v in obs.items() if k.startswith("pixels/")})
+    norm, params = state.core.normalizer_params, state.core.params
+    both = encoders.fused_policy_value(trainer.netcfg, fusion)
+    nets = trainer.ppo_network
+    f32 = conv_dtype == "float32"
+
+    def fused(p):
+        return both(norm, p.policy, p.value, obs)
+
+    def plain(p):
+        return nets.policy_network.apply(norm, p.policy, obs), nets.value_network.apply(norm, p.value, obs)
+
+    for a, b in zip(fused(params), plain(params)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5 if f32 else 0.02)
+    weights = jnp.linspace(0.5, 1.5, 16 * 3 * 4).reshape(3, 4, -1)[..., : nets.parametric_action_distribution.param_size]
+
+    def scalar(fn):
+        return lambda p: jnp.sum(fn(p)[0] * weights) + jnp.sum(jnp.cos(fn(p)[1]))
+
+    ga, gb = jax.grad(scalar(fused))(params), jax.grad(scalar(plain))(params)
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
+        scale = float(jnp.max(jnp.abs(y)))
+        assert scale > 0, jax.tree_util.keystr(path)
+        err = float(jnp.max(jnp.abs(x - y))) / scale
+        assert err < (1e-4 if f32 else 0.1), (jax.tree_util.keystr(path), err)
+    convs = [e for e in _jaxpr_eqns(jax.make_jaxpr(fused)(params).jaxpr) if e.primitive.name == "conv_general_dilated"]
+    assert len(convs) == 3, len(convs)
+    groups = [e.params["feature_group_count"] for e in convs]
+    assert groups == ([1, 2, 2] if fusion == "grouped" else [1, 1, 1]), groups
+    with pytest.raises(ValueError, match="encoder fusion"):
+        encoders.fused_policy_value(trainer.netcfg, "none")
+
+
+@pytest.mark.parametrize("fusion", ["grouped", "block_diagonal"])
+def test_fused_encoder_loss_is_brax_loss(fusion):
+    """``ppo.encoder_fusion``: the trainer's loss (brax's ``compute_ppo_loss``, fed by the
+    fused pass) gives brax's loss, metrics and gradients on the same minibatch of rollout
+    data, runs fewer convolutions, and one epoch trains to the same parameters up to
+    float32 rounding."""
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    def trainer_for(f):
+        cfg = toy_ppo_cfg(num_evals=2, encoder_fusion=f)
+        return PPOTrainer(TexturedToyEnv(cfg.num_envs), None, cfg)
+
+    plain, fused = trainer_for("none"), trainer_for(fusion)
+    state = plain.init(seed=1)
+    env_state = plain.reset_envs(state.key_envs)
+    _, data, _ = jax.jit(plain._rollout)(state.core, env_state, jax.random.PRNGKey(3))
+    data = jax.tree_util.tree_map(lambda x: x[: plain.cfg.batch_size], data)  # one minibatch
+    args = (state.core.params, state.core.normalizer_params, data, jax.random.PRNGKey(4))
+    (la, ma), ga = jax.value_and_grad(fused.loss_fn, has_aux=True)(*args)
+    (lb, mb), gb = jax.value_and_grad(plain.loss_fn, has_aux=True)(*args)
+    np.testing.assert_allclose(float(la), float(lb), rtol=1e-5, atol=1e-6)
+    for k in mb:
+        np.testing.assert_allclose(np.asarray(ma[k]), np.asarray(mb[k]), rtol=1e-4, atol=1e-6, err_msg=k)
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
+        scale = float(jnp.max(jnp.abs(y)))
+        err = float(jnp.max(jnp.abs(x - y))) / max(scale, 1e-12)
+        assert err < 1e-4, (jax.tree_util.keystr(path), err)
+
+    def n_convs(tr):
+        jaxpr = jax.make_jaxpr(lambda *a: tr.loss_fn(*a)[0])(*args).jaxpr
+        return sum(e.primitive.name == "conv_general_dilated" for e in _jaxpr_eqns(jaxpr))
+
+    assert (n_convs(plain), n_convs(fused)) == (9, 6)  # policy + value + bootstrap value; fused + bootstrap
+    a, _ = plain.run_epoch(plain.init(seed=1))
+    b, _ = fused.run_epoch(fused.init(seed=1))
+    for x, y in zip(jax.tree_util.tree_leaves(a.core.params), jax.tree_util.tree_leaves(b.core.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-3, atol=1e-5)
+
+
 def test_pixel_shift_gather_trains_bit_identical_to_brax_shift():
     """``ppo.pixel_shift`` is wired into the SGD step and changes nothing but speed: one
     epoch with the default gather gives exactly the parameters of one with brax's shift on

@@ -230,6 +230,51 @@ def make_networks(netcfg: Mapping[str, Any]):
     return nets
 
 
+def fused_encoder_loss(loss_fn, ppo_network, both):
+    """brax's ``compute_ppo_loss`` (``loss_fn``, its other arguments bound except
+    ``ppo_network``) with the policy logits and value baseline of the minibatch computed
+    in one fused pass, ``both(normalizer, policy_params, value_params, obs)``
+    (:func:`encoders.fused_policy_value`).
+
+    brax's loss asks its networks for ``policy(obs)``, ``value(obs)`` and
+    ``value(terminal_obs)``, where ``obs`` is the minibatch's ``[T, B]`` observations after
+    its own time-major swap. Here both outputs come from ``both`` on the same swap of the
+    same data, and the networks handed to brax return them: the policy for the ``[T, B]``
+    observation, the value likewise, while the bootstrap ``value(terminal_obs)`` (``[B]``,
+    one step) goes to the real value network. A call of any other shape raises at trace
+    time, so a brax whose loss asked for something else would fail loudly, not train on
+    stale outputs. Gradients flow through ``both`` as through brax's networks."""
+
+    def loss(params, normalizer_params, data, rng):
+        obs = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), data.observation)  # brax's swap
+        logits, baseline = both(normalizer_params, params.policy, params.value, obs)
+        lead = jax.tree_util.tree_leaves(obs)[0].shape[:2]
+
+        def leading(o):
+            return jax.tree_util.tree_leaves(o)[0].shape[:2]
+
+        def policy_apply(norm, p, o):
+            if leading(o) != lead:
+                raise RuntimeError(f"fused encoders: brax's loss asked the policy for observations {leading(o)}, expected {lead}")
+            return logits
+
+        def value_apply(norm, p, o):
+            first = jax.tree_util.tree_leaves(o)[0]
+            if first.ndim == jax.tree_util.tree_leaves(obs)[0].ndim and leading(o) == lead:
+                return baseline
+            if first.shape[:1] != lead[1:]:
+                raise RuntimeError(f"fused encoders: brax's loss asked the value for observations {first.shape}, "
+                                   f"expected {lead} or {lead[1:]} (the bootstrap)")
+            return ppo_network.value_network.apply(norm, p, o)
+
+        nets = ppo_network.replace(
+            policy_network=ppo_network.policy_network.__class__(init=ppo_network.policy_network.init, apply=policy_apply),
+            value_network=ppo_network.value_network.__class__(init=ppo_network.value_network.init, apply=value_apply))
+        return loss_fn(params, normalizer_params, data, rng, ppo_network=nets)
+
+    return loss
+
+
 def normalizer_template(observation_size: Mapping[str, tuple]):
     obs_spec = {k: specs.Array(tuple(v)[-1:], jnp.dtype("float32")) for k, v in observation_size.items()}
     return running_statistics.init_state(_remove_pixels(obs_spec))
@@ -311,7 +356,11 @@ class PPOTrainer:
             vf_coefficient=getattr(c, "vf_loss_coefficient", 0.5),
             clipping_epsilon_value=None,
         )
+        fusion = getattr(c, "encoder_fusion", "none")
+        if fusion != "none":
+            loss_fn = fused_encoder_loss(loss_fn, self.ppo_network, encoders.fused_policy_value(self.netcfg, fusion))
         self.axis = AXIS if self.num_devices > 1 else None
+        self.loss_fn = loss_fn  # brax's loss with this config's arguments (tests compare the fused and plain ones)
         self._update = gradients.gradient_update_fn(loss_fn, self.optimizer, pmap_axis_name=self.axis, has_aux=True)
 
         if self.num_devices > 1:
