@@ -11,8 +11,10 @@
 #      envs; add playground:1024 for the ratio, ~135 s) (THROUGHPUT_S, default 200 s).
 #   PARTS="ours:1024:s2d ours:1024:bf16s2d playground:1024" THROUGHPUT_S=330 bash benchmarks/gpu/perf.sh
 #   Each part may use up to PART_S (default 150 s) of what is left: on a fresh machine (cold
-#   compilation cache) an ours part needs ~50-60 s and Playground ~130 s; an even split of the
-#   budget (62 s each for 5 parts, seventh session) timed every part out while compiling.
+#   compilation cache) an ours part needs ~50-60 s and Playground more than 150 s (cut at 150 s
+#   while compiling on 2026-12-14, twice; 121 s in all on a machine that had compiled it once):
+#   give a playground part PART_S=300. An even split of the budget (62 s each for 5 parts,
+#   seventh session) timed every part out while compiling.
 # PERF_STEPS="encoders throughput seeds" runs only the steps named (default: all; seeds also needs SEED_S).
 # TINY=1 runs each step's --tiny CPU check instead (ABENV=/dev/null to skip /tmp/abenv).
 set -uo pipefail
