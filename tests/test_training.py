@@ -593,6 +593,34 @@ def test_fused_encoders_are_both_networks(fusion, conv_dtype, s2d):
         encoders.fused_policy_value(trainer.netcfg, "none")
 
 
+def test_fused_encoders_with_two_views():
+    """Two pixel views: brax's VisionMLP runs CNN_0, CNN_1 over the views in sorted key order
+    (its jax.tree.map sorts the dict), whatever order the observation dict has; the fused
+    pass maps each view to the same CNN (outputs equal to brax's, for both dict orders)."""
+    from actionbench.plugins.training import encoders
+    from actionbench.plugins.training.ppo import make_networks, network_config, normalizer_template
+
+    size = {"pixels/view_0": (16, 16, 3), "pixels/view_1": (16, 16, 3), "_prop": (5,)}
+    netcfg = network_config(size, 3, toy_ppo_cfg())
+    nets = make_networks(netcfg)
+    k = jax.random.split(jax.random.PRNGKey(0), 5)
+    pp, vp = nets.policy_network.init(k[0]), nets.value_network.init(k[1])
+    obs = {"pixels/view_0": jax.random.uniform(k[2], (2, 3, 16, 16, 3)),
+           "pixels/view_1": jax.random.uniform(k[3], (2, 3, 16, 16, 3)) ** 3, "_prop": jax.random.normal(k[4], (2, 3, 5))}
+    norm = normalizer_template(size)
+    got = encoders.fused_policy_value(netcfg, "block_diagonal")(norm, pp, vp, obs)
+    want = nets.policy_network.apply(norm, pp, obs), nets.value_network.apply(norm, vp, obs)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    reordered = {"_prop": obs["_prop"], "pixels/view_1": obs["pixels/view_1"], "pixels/view_0": obs["pixels/view_0"]}
+    got2 = encoders.fused_policy_value(netcfg, "block_diagonal")(norm, pp, vp, reordered)
+    for a, b in zip(got2, want):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5)
+    # the check can fail: the views swapped give other outputs
+    swapped = {**obs, "pixels/view_0": obs["pixels/view_1"], "pixels/view_1": obs["pixels/view_0"]}
+    assert not np.allclose(np.asarray(got[0]), np.asarray(nets.policy_network.apply(norm, pp, swapped)), atol=1e-5)
+
+
 @pytest.mark.parametrize("fusion", ["grouped", "block_diagonal"])
 def test_fused_encoder_loss_is_brax_loss(fusion):
     """``ppo.encoder_fusion``: the trainer's loss (brax's ``compute_ppo_loss``, fed by the

@@ -174,7 +174,6 @@ def fused_policy_value(netcfg, fusion: str):
 
     if fusion not in FUSIONS[1:]:
         raise ValueError(f"encoder fusion must be one of {FUSIONS[1:]}, got {fusion!r}")
-    pixel_keys = [k for k in netcfg["observation_size"] if k.startswith("pixels/")]
     if not netcfg.get("normalise_channels", True):
         raise ValueError("fused_policy_value follows brax's normalise_channels=True networks")
     state_key = netcfg.get("policy_obs_key")
@@ -220,14 +219,16 @@ def fused_policy_value(netcfg, fusion: str):
 
     def apply(normalizer_params, policy_params, value_params, obs):
         nets = (policy_params["params"], value_params["params"])
+        # brax's VisionMLP runs one CNN per pixel view, CNN_0, CNN_1, ..., over its pixel dict
+        # after a jax.tree.map, which orders a dict's keys: sorted, whatever the obs order
+        pixel_keys = sorted(k for k in obs if k.startswith("pixels/"))
         lead = obs[pixel_keys[0]].shape[:-3]
         parts = [[], []]
-        for key in pixel_keys:
+        for i, key in enumerate(pixel_keys):
             pix = obs[key].reshape((-1,) + obs[key].shape[-3:])
             if bf16:
                 pix = pix.astype(jnp.bfloat16)
-            cnn_names = [f"CNN_{pixel_keys.index(key)}"] * 2
-            for j, f in enumerate(encoders(image_norm(pix), [nets[j][cnn_names[j]] for j in range(2)])):
+            for j, f in enumerate(encoders(image_norm(pix), [net[f"CNN_{i}"] for net in nets])):
                 parts[j].append(f.reshape(lead + f.shape[-1:]))
         outs = []
         for j in range(2):
