@@ -106,10 +106,7 @@ def main(argv=None) -> int:
             return fused_policy_value(netcfg(variant), fusion)
         return lambda nz, pp, vp, o: (n.policy_network.apply(nz, pp, o), n.value_network.apply(nz, vp, o))
 
-    def outputs(n, o, variant="float32"):
-        return both(variant, n)(normalizer, params[0], params[1], o)
-
-    ref = jax.jit(lambda o: outputs(base, o))(obs)
+    ref = jax.jit(lambda o: both("float32", base)(normalizer, params[0], params[1], o))(obs)
     raw: dict = {}
 
     def save_now(final=False):

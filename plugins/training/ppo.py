@@ -9,7 +9,8 @@ from brax's own pieces, without copying brax files:
   the policy and one for the value function, ``normalise_channels=True``, MLPs from
   ``ppo.policy_hidden`` / ``ppo.value_hidden``, ReLU, ``policy_obs_key = value_obs_key =
   "_prop"``, tanh-squashed Gaussian);
-- loss: ``losses.compute_ppo_loss`` (GAE, clipped surrogate, value and entropy terms);
+- loss: ``losses.compute_ppo_loss`` (GAE, clipped surrogate, value and entropy terms;
+  with ``ppo.encoder_fusion`` fed by one fused pass of both encoders, :func:`fused_encoder_loss`);
 - update: ``gradients.gradient_update_fn`` with ``optax.chain(clip_by_global_norm,
   adam)`` (brax's ``max_grad_norm`` semantics);
 - rollouts: ``acting.actor_step`` scanned as ``acting.generate_unroll`` does, keeping
@@ -50,6 +51,7 @@ With one device the step is a plain ``jax.jit`` and no collective runs.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from typing import Any, Callable, Mapping, Optional
@@ -267,9 +269,8 @@ def fused_encoder_loss(loss_fn, ppo_network, both):
                                    f"expected {lead} or {lead[1:]} (the bootstrap)")
             return ppo_network.value_network.apply(norm, p, o)
 
-        nets = ppo_network.replace(
-            policy_network=ppo_network.policy_network.__class__(init=ppo_network.policy_network.init, apply=policy_apply),
-            value_network=ppo_network.value_network.__class__(init=ppo_network.value_network.init, apply=value_apply))
+        nets = ppo_network.replace(policy_network=dataclasses.replace(ppo_network.policy_network, apply=policy_apply),
+                                   value_network=dataclasses.replace(ppo_network.value_network, apply=value_apply))
         return loss_fn(params, normalizer_params, data, rng, ppo_network=nets)
 
     return loss
