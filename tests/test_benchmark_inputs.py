@@ -97,3 +97,31 @@ def test_ablation_sim_actuators_are_the_configs_actuator_gains(ablation):
     with ablation.passive_joint_damping(keep=True):
         assert TwinRobotIO.arm_passive_damping is None  # the model's joint damping stays on
     assert TwinRobotIO.arm_passive_damping == before
+
+
+def test_benchmark_speed_variants_are_the_configs_their_names_say():
+    """Every encoder variant the speed benchmarks accept (encoder_variants.py, the breakdown,
+    train_throughput.py's ``ours:N:<variant>`` parts) is a valid config override set, and
+    sets exactly the options its name says: a typo in a variant's overrides would otherwise
+    surface only on the GPU, as a refused part."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from _common import ENCODER_VARIANTS
+
+    from actionbench.core.experiments import load_experiment
+
+    throughput = _load("train_throughput")
+    encoders = _load("encoder_variants")
+    assert set(encoders.VARIANTS) <= set(ENCODER_VARIANTS)
+    expected_fusion = {"fused": "grouped", "fusedbd": "block_diagonal"}
+    assert encoders.FUSION == expected_fusion  # how encoder_variants.py reads the names
+    for name, overrides in ENCODER_VARIANTS.items():
+        ppo = load_experiment("fig-pick-sim", overrides)[0].ppo
+        assert ppo.conv_dtype == ("bfloat16" if name.endswith("bfloat16") else "float32"), name
+        assert ppo.conv1_space_to_depth == ("s2d" in name), name
+        assert ppo.encoder_fusion == expected_fusion.get(name.split("-")[0], "none"), name
+    for name, overrides in throughput.VARIANTS.items():
+        load_experiment("fig-pick-sim", overrides)  # raises on an invalid override
+    assert load_experiment("fig-pick-sim", throughput.VARIANTS["fusebd"])[0].ppo.encoder_fusion == "block_diagonal"
+    assert load_experiment("fig-pick-sim", throughput.VARIANTS["fuse"])[0].ppo.encoder_fusion == "grouped"
