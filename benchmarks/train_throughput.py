@@ -327,6 +327,10 @@ def main(argv=None) -> int:
     ap.add_argument("--playground-eval-envs", type=int, default=128)
     ap.add_argument("--budget-s", type=float, default=560, help="all parts together")
     ap.add_argument("--part-timeout", type=float, default=None, help="one part (default: what the budget leaves)")
+    ap.add_argument("--playground-timeout", type=float, default=None,
+                    help="one playground part (default: --part-timeout). Its compilation on a fresh machine "
+                         "takes more than 150 s (cut there twice on 2026-12-14; 121 s in all on a machine that "
+                         "had compiled it once), so perf.sh gives it 300 s")
     ap.add_argument("--set", action="append", help="extra config override for ours (KEY=VALUE)")
     ap.add_argument("--no-save", action="store_true")
     ap.add_argument("--merge", nargs="+", metavar="JSON", help="merge saved result files of one card (no runs)")
@@ -355,12 +359,20 @@ def main(argv=None) -> int:
     for i, part in enumerate(parts):
         left = a.budget_s - (time.time() - start)
         share = left / (len(parts) - i)
-        timeout = min(a.part_timeout or share, left)
+        timeout = part_limit(part, a, left, share)
         if timeout < 20:
             print(f"--- {part}: skipped, {left:.0f} s left of the budget")
             continue
         results.append(run_part(part, a, timeout))
     return report(results, a)
+
+
+def part_limit(part: str, a, left: float, share: float) -> float:
+    """Seconds one part may run: its kind's limit (``--playground-timeout`` for a playground
+    part when given, else ``--part-timeout``), else an even share of what is left; never more
+    than is left."""
+    limit = a.playground_timeout if part.startswith("playground") and a.playground_timeout else a.part_timeout
+    return min(limit or share, left)
 
 
 def report(results: list[dict], a, meta: dict | None = None) -> int:

@@ -125,3 +125,18 @@ def test_benchmark_speed_variants_are_the_configs_their_names_say():
         load_experiment("fig-pick-sim", overrides)  # raises on an invalid override
     assert load_experiment("fig-pick-sim", throughput.VARIANTS["fusebd"])[0].ppo.encoder_fusion == "block_diagonal"
     assert load_experiment("fig-pick-sim", throughput.VARIANTS["fuse"])[0].ppo.encoder_fusion == "grouped"
+
+
+def test_playground_part_gets_its_own_time_limit():
+    """train_throughput.py: a playground part runs under --playground-timeout (its compile on a
+    fresh machine outlasts the 150 s an ours part gets), ours parts under --part-timeout, both
+    capped by what the budget has left; without either, an even share."""
+    from types import SimpleNamespace
+
+    tt = _load("train_throughput")
+    a = SimpleNamespace(part_timeout=150.0, playground_timeout=300.0)
+    assert tt.part_limit("playground:1024", a, left=400, share=100) == 300
+    assert tt.part_limit("ours:1024:bf16s2d", a, left=400, share=100) == 150
+    assert tt.part_limit("playground:1024", a, left=200, share=100) == 200
+    assert tt.part_limit("playground:1024", SimpleNamespace(part_timeout=150.0, playground_timeout=None), 400, 100) == 150
+    assert tt.part_limit("ours:1024", SimpleNamespace(part_timeout=None, playground_timeout=None), 400, 100) == 100

@@ -10,11 +10,11 @@
 #   3. train_throughput.py PARTS (default: the space-to-depth variants at 1024 and 4096
 #      envs; add playground:1024 for the ratio, ~135 s) (THROUGHPUT_S, default 200 s).
 #   PARTS="ours:1024:s2d ours:1024:bf16s2d playground:1024" THROUGHPUT_S=330 bash benchmarks/gpu/perf.sh
-#   Each part may use up to PART_S (default 150 s) of what is left: on a fresh machine (cold
-#   compilation cache) an ours part needs ~50-60 s and Playground more than 150 s (cut at 150 s
-#   while compiling on 2026-12-14, twice; 121 s in all on a machine that had compiled it once):
-#   give a playground part PART_S=300. An even split of the budget (62 s each for 5 parts,
-#   seventh session) timed every part out while compiling.
+#   Each ours part may use up to PART_S (default 150 s) of what is left, a playground part up to
+#   PLAYGROUND_S (default 300 s): on a fresh machine (cold compilation cache) an ours part needs
+#   ~50-60 s and Playground more than 150 s (cut at 150 s while compiling on 2026-12-14, twice;
+#   121 s in all on a machine that had compiled it once). An even split of the budget (62 s each
+#   for 5 parts, seventh session) timed every part out while compiling.
 # PERF_STEPS="encoders throughput seeds" runs only the steps named (default: all; seeds also needs SEED_S).
 # TINY=1 runs each step's --tiny CPU check instead (ABENV=/dev/null to skip /tmp/abenv).
 set -uo pipefail
@@ -38,7 +38,7 @@ step encoders "${ENC_S:-120}" python3 benchmarks/encoder_variants.py $T
 step breakdown "${BREAKDOWN_S:-260}" python3 benchmarks/ppo_step_breakdown.py --steps 8 $T --variants ${BREAKDOWN_VARIANTS:-float32 s2d-bfloat16}
 step throughput "${THROUGHPUT_S:-200}" python3 benchmarks/train_throughput.py $T \
   --parts ${PARTS:-ours:1024:s2d ours:1024:bf16s2d ours:4096:bf16s2d} --budget-s $(( ${THROUGHPUT_S:-200} - 10 )) \
-  --part-timeout "${PART_S:-150}" \
+  --part-timeout "${PART_S:-150}" --playground-timeout "${PLAYGROUND_S:-300}" \
   --playground-steps 1500000 --playground-evals 4
 # 4. (only with SEED_S=...) seed_compile.py: what seeds 1 and 2 of a randomized config cost
 #    before they train, now that they reuse seed 0's compiled trainer (~2-3 min on a GPU).
