@@ -237,7 +237,7 @@ def test_push_selection_is_the_best_training_seed(reports):
 
 
 def test_selection_rule_unit():
-    from actionbench.plugins.report.report import select_seed
+    from actionbench.plugins.report.protocol_tables import select_seed
 
     assert select_seed({3: 50.0, 7: 75.0}, {3: 200.0, 7: 100.0}) == 7  # real success decides
     assert select_seed({3: 100.0, 7: 100.0}, {3: 100.0, 7: 200.0}) == 7  # tie: training return
@@ -251,7 +251,7 @@ def test_episode_tables_from_before_net_displacement_still_read(tmp_path):
     that column as NaN ("not measured"), in the report and when a reproduce resumes; a table
     without a column that was always there is still an error naming it."""
     from actionbench.plugins.report.reproduce import read_done_episodes
-    from actionbench.plugins.report.report import read_episodes
+    from actionbench.plugins.report.results_io import read_episodes
 
     src = MINI / "table-real-push/eval/twin/joint_velocity-seed1/episodes.csv"
     rows = read_csv(src)
@@ -486,7 +486,7 @@ def test_a_flat_episode_length_is_left_out_and_a_varying_one_kept():
     pick's episodes end at success, so its length is a curve worth drawing."""
     from types import SimpleNamespace
 
-    from actionbench.plugins.report.report import _curve_metrics
+    from actionbench.plugins.report.curves import _curve_metrics
 
     def runs(lengths):
         m = {"eval/episode_reward": np.array([1.0, 2.0]), "eval/episode_success": np.array([0.0, 0.5]),

@@ -45,7 +45,7 @@ class PolicyRun:
 def final_return(run_dir: Path) -> float:
     """The last deterministic evaluation's return of a training run (the report's reader:
     a missing file, column or value is a ResultsError naming the file)."""
-    from .report import read_metrics
+    from .results_io import read_metrics
 
     return float(read_metrics(run_dir / "metrics.csv")["eval/episode_reward"][-1])
 
