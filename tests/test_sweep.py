@@ -27,6 +27,7 @@ from actionbench.core.cli import main  # noqa: E402
 from actionbench.core.errors import ActionbenchError, ResultsError  # noqa: E402
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir  # noqa: E402
 from actionbench.plugins.training import sweep as S  # noqa: E402
+from actionbench.plugins.training import sweep_ray as R  # noqa: E402
 
 EXP = "fig-pick-sim"
 SPACES = ["ee_pose_increment", "ee_pose_velocity", "joint_position_increment", "joint_velocity"]
@@ -96,12 +97,12 @@ class _FakeRay:
 def test_gpus_per_run_follow_num_devices():
     (one,) = S.expand(EXP, ["ppo.num_devices=2"])
     by_exp = {EXP: one}
-    assert S._gpu_plan(_FakeRay(0, [0]), None, by_exp) == {EXP: 0.0}  # CPU cluster: CPUs only
-    assert S._gpu_plan(_FakeRay(8, [4, 4]), None, by_exp) == {EXP: 2.0}
+    assert R._gpu_plan(_FakeRay(0, [0]), None, by_exp) == {EXP: 0.0}  # CPU cluster: CPUs only
+    assert R._gpu_plan(_FakeRay(8, [4, 4]), None, by_exp) == {EXP: 2.0}
     with pytest.raises(ActionbenchError, match="needs 2 GPUs on one node"):
-        S._gpu_plan(_FakeRay(2, [1, 1]), None, by_exp)
+        R._gpu_plan(_FakeRay(2, [1, 1]), None, by_exp)
     (single,) = S.expand(EXP)
-    assert S._gpu_plan(_FakeRay(2, [1, 1]), None, {EXP: single}) == {EXP: 1.0}
+    assert R._gpu_plan(_FakeRay(2, [1, 1]), None, {EXP: single}) == {EXP: 1.0}
 
 
 # -- local engine ------------------------------------------------------------------------

@@ -32,33 +32,28 @@ worker node's local disk), finished folders are copied back to the driver's ``ou
 At the end (and after every finished run) a summary is written atomically to
 ``<out>/<ID>/sweep-summary.json`` and ``.md``.
 
-:func:`merge_results` copies the finished run folders of several results trees (e.g.
+The Ray engine is :mod:`.sweep_ray`; :func:`merge_results` (:mod:`.sweep_merge`) copies the finished run folders of several results trees (e.g.
 one per machine) into one tree that ``actionbench report ID`` reads; two different
 finished runs for the same folder are refused.
 """
 
 from __future__ import annotations
-
 import dataclasses
 import datetime as _dt
-import hashlib
 import importlib
-import io
 import json
 import os
-import shutil
 import sys
-import tarfile
-import tempfile
 import time
 import traceback
-import uuid
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
-from actionbench.core.errors import ActionbenchError, ConfigError, ResultsError
+from actionbench.core.errors import ActionbenchError, ConfigError
 from actionbench.core.provenance import atomic_write_json, atomic_write_text
 from actionbench.core.results import is_done, train_dir
+from .sweep_merge import MergeSummary, merge_results
+
 
 #: the run function used unless another is given: ``fn(cfg, action_space, seed, out_root,
 #: *, progress, cfg_path) -> dict``; it writes the run folder and ``DONE`` last.
@@ -403,6 +398,8 @@ def sweep(
             if engine == "local":
                 _run_local(todo, by_exp, out, retries, resolve_run_fn(run_fn), progress, say, update)
             else:
+                from .sweep_ray import _run_ray  # Ray's engine imports this module: no import cycle at load
+
                 _run_ray(todo, by_exp, out, retries, run_fn, address, worker_out, cpus_per_run, gpus_per_run,
                          fresh_workers, say, update, summary)
     except BaseException:
@@ -447,357 +444,6 @@ def _run_local(todo, by_exp, out, retries, fn, progress, say, update):
                 break
         say(f"{r.spec.name}: {r.status} ({r.wall_s:.1f} s)")
         update()
-
-
-# -- ray -------------------------------------------------------------------------------
-
-
-def _import_ray():
-    try:
-        import ray
-    except ImportError:
-        raise ActionbenchError(RAY_MISSING) from None
-    return ray
-
-
-def _ray_run(cfg_json: dict, cfg_hash: str, cfg_path: str | None, action_space: str, seed: int,
-             out_root: str, run_fn_ref) -> dict[str, Any]:
-    """Body of the Ray task: rebuild the config on the worker, run once."""
-    from actionbench.core.config import config_hash, validate_dict
-
-    import ray
-
-    node = ray.get_runtime_context().get_node_id()
-    try:
-        cfg = validate_dict(cfg_json, cfg_path or cfg_json.get("id", "config"))
-        if config_hash(cfg) != cfg_hash:
-            raise ConfigError(
-                f"config hash on the worker {config_hash(cfg)} != driver's {cfg_hash}: the nodes run different actionbench versions"
-            )
-        fn = resolve_run_fn(run_fn_ref)
-    except Exception as exc:  # noqa: BLE001
-        return {"ok": False, "error": _short_error(exc), "traceback": traceback.format_exc(limit=20), "wall_s": 0.0,
-                "result": None, "host": os.uname().nodename, "node_id": node}
-    spec = RunSpec(cfg.id, cfg.task.kind, action_space, seed)
-    rec = _attempt(fn, cfg, cfg_path, spec, Path(out_root), False)
-    rec["node_id"] = node
-    return rec
-
-
-def _ray_pack(folder: str) -> bytes | None:
-    """Body of the Ray task that sends a finished run folder back to the driver."""
-    return pack_folder(Path(folder)) if is_done(Path(folder)) else None
-
-
-def _gpu_plan(ray, gpus_per_run, by_exp) -> dict[str, float]:
-    """GPUs per run for each training experiment (0 on a CPU cluster)."""
-    total = ray.cluster_resources().get("GPU", 0)
-    if gpus_per_run is not None:
-        plan = {e: float(gpus_per_run) for e in by_exp}
-    elif total > 0:
-        plan = {e: float(ts.cfg.ppo.num_devices) for e, ts in by_exp.items()}
-    else:
-        plan = {e: 0.0 for e in by_exp}
-    per_node = max([n.get("Resources", {}).get("GPU", 0) for n in ray.nodes() if n.get("Alive", True)] or [0])
-    for e, g in plan.items():
-        if g > per_node:
-            raise ConfigError(
-                f"{e}: a run needs {g:g} GPUs on one node (ppo.num_devices) but the largest node of the cluster has {per_node:g}"
-            )
-    return plan
-
-
-def _run_ray(todo, by_exp, out, retries, run_fn, address, worker_out, cpus_per_run, gpus_per_run,
-             fresh_workers, say, update, summary):
-    t_start = time.perf_counter()
-    ray = _import_ray()
-    from actionbench.core.config import config_hash
-
-    started = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address)
-        else:
-            ray.init()
-        started = True
-    try:
-        summary.startup_s = time.perf_counter() - t_start
-        gpus = _gpu_plan(ray, gpus_per_run, by_exp)
-        wout = str(Path(worker_out).absolute() if worker_out else out)
-        ref = _run_fn_ref(run_fn)
-        # max_calls=1: a fresh worker process per run, so a run's GPU memory is freed
-        run_task = ray.remote(max_calls=1)(_ray_run) if fresh_workers else ray.remote(_ray_run)
-        pack_task = ray.remote(_ray_pack)
-        payload = {e: (ts.cfg.model_dump(mode="json"), config_hash(ts.cfg), str(ts.cfg_path)) for e, ts in by_exp.items()}
-        put = {e: ray.put(p[0]) for e, p in payload.items()}
-        pending: dict[Any, RunRecord] = {}
-
-        def submit(r: RunRecord):
-            e = r.spec.experiment
-            opts: dict[str, Any] = {"num_cpus": cpus_per_run, "num_gpus": gpus[e], "max_retries": 0}
-            r.status, r.attempts = "running", r.attempts + 1
-            fut = run_task.options(**opts).remote(put[e], payload[e][1], payload[e][2], r.spec.action_space,
-                                                  r.spec.seed, wout, ref)
-            pending[fut] = r
-
-        for r in todo:
-            submit(r)
-        res = ray.cluster_resources()
-        say(f"ray: {len(todo)} tasks submitted to a cluster of {len(ray.nodes())} node(s), {res.get('CPU', 0):g} CPUs, "
-            f"{res.get('GPU', 0):g} GPUs; GPUs per run: {', '.join(f'{e} {g:g}' for e, g in gpus.items())}")
-        try:
-            while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1)
-                fut = ready[0]
-                r = pending.pop(fut)
-                try:
-                    rec = ray.get(fut)
-                except Exception as exc:  # noqa: BLE001 - worker died, node lost, ...
-                    rec = {"ok": False, "error": _short_error(exc), "traceback": None, "wall_s": 0.0, "host": None,
-                           "node_id": None}
-                r.wall_s += rec.get("wall_s") or 0.0
-                r.host = rec.get("host")
-                if rec["ok"]:
-                    err = _collect(ray, pack_task, r.spec, out, wout, rec.get("node_id"))
-                    if err is None:
-                        r.status, r.error = "done", None
-                        say(f"{r.spec.name}: done on {r.host} ({r.wall_s:.1f} s, attempt {r.attempts})")
-                        update()
-                        continue
-                    rec = {**rec, "ok": False, "error": err}
-                if _retry_after_failure(r, rec, retries, say):
-                    submit(r)
-                update()
-        except BaseException:
-            for fut in pending:
-                ray.cancel(fut, force=True)
-            raise
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def _collect(ray, pack_task, spec: RunSpec, out: Path, wout: str, node_id: str | None) -> str | None:
-    """Make a finished run visible under the driver's ``out``; an error message or None."""
-    dst = spec.folder(out)
-    same_path = Path(wout) == Path(out)
-    for _ in range(3 if same_path else 1):  # a shared file system may show DONE a little late
-        if is_done(dst):
-            return None
-        if same_path:
-            time.sleep(1.0)
-    src = spec.folder(wout)
-    opts: dict[str, Any] = {"num_cpus": 0, "max_retries": 2}
-    if node_id:
-        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
-
-        opts["scheduling_strategy"] = NodeAffinitySchedulingStrategy(node_id=node_id, soft=False)
-    try:
-        blob = ray.get(pack_task.options(**opts).remote(str(src)))
-    except Exception as exc:  # noqa: BLE001
-        return f"finished on the worker but could not be copied back: {_short_error(exc)}"
-    if blob is None:
-        return f"finished on the worker but {src} has no DONE there"
-    if is_done(dst):  # appeared meanwhile (shared file system): never replace a finished run
-        return None
-    try:
-        unpack_folder(blob, dst)
-    except ResultsError:
-        if not is_done(dst):
-            raise
-    return None
-
-
-# -- folder transport and merging ------------------------------------------------------
-
-
-def pack_folder(folder: Path) -> bytes:
-    """A run folder as a gzipped tar (paths relative to the folder)."""
-    buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
-        for p in sorted(Path(folder).rglob("*")):
-            if p.is_file() and not p.is_symlink():
-                tar.add(p, arcname=str(p.relative_to(folder)), recursive=False)
-    return buf.getvalue()
-
-
-def unpack_folder(blob: bytes, dst: Path) -> None:
-    """Unpack a :func:`pack_folder` archive as ``dst``; it appears whole or not at all."""
-    dst = Path(dst)
-    tmp = _sibling_tmp(dst)
-    try:
-        with tarfile.open(fileobj=io.BytesIO(blob), mode="r:gz") as tar:
-            tar.extractall(tmp, filter="data")
-        _install(tmp, dst)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _sibling_tmp(dst: Path) -> Path:
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent))
-
-
-def _install(tmp: Path, dst: Path) -> None:
-    """Move the complete folder ``tmp`` to ``dst``, replacing an unfinished ``dst``."""
-    if dst.exists():
-        if is_done(dst):
-            raise ResultsError(f"{dst}: already finished; not replaced")
-        old = dst.with_name(f".{dst.name}.unfinished-{uuid.uuid4().hex[:8]}")
-        os.replace(dst, old)
-        shutil.rmtree(old, ignore_errors=True)
-    os.replace(tmp, dst)
-
-
-def _tree_digest(folder: Path) -> dict[str, str]:
-    out = {}
-    for p in sorted(Path(folder).rglob("*")):
-        if p.is_file():
-            h = hashlib.sha256()
-            with open(p, "rb") as f:
-                for chunk in iter(lambda: f.read(1 << 20), b""):
-                    h.update(chunk)
-            out[str(p.relative_to(folder))] = h.hexdigest()
-    return out
-
-
-def _manifest(folder: Path) -> dict[str, Any]:
-    try:
-        return json.loads((Path(folder) / "manifest.json").read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _describe(folder: Path) -> str:
-    m = _manifest(folder)
-    bits = [f"config {m['config_hash']}" if m.get("config_hash") else None,
-            f"created {m['created']}" if m.get("created") else None,
-            f"host {m['device']['platform']}" if isinstance(m.get("device"), dict) and m["device"].get("platform") else None]
-    return f"{folder} ({', '.join(b for b in bits if b) or 'no manifest'})"
-
-
-def finished_runs(root: Path) -> Iterable[tuple[Path, Path]]:
-    """``(relative path, folder)`` of every finished run folder under a results root."""
-    root = Path(root)
-    for done in sorted(root.glob("*/train/*/*/DONE")) + sorted(root.glob("*/eval/*/*/DONE")):
-        folder = done.parent
-        rel = folder.relative_to(root)
-        if not any(part.startswith(".") for part in rel.parts):
-            yield rel, folder
-
-
-def unfinished_runs(root: Path) -> list[Path]:
-    root = Path(root)
-    return [f.relative_to(root) for f in sorted(root.glob("*/train/*/*")) + sorted(root.glob("*/eval/*/*"))
-            if f.is_dir() and not any(p.startswith(".") for p in f.relative_to(root).parts) and not is_done(f)]
-
-
-@dataclasses.dataclass
-class MergeSummary:
-    copied: list[str]
-    identical: list[str]
-    unfinished: list[str]
-    warnings: list[str]
-
-    def text(self) -> str:
-        lines = [f"merged: {len(self.copied)} run folders copied, {len(self.identical)} already present (identical), "
-                 f"{len(self.unfinished)} unfinished folders left out"]
-        lines += [f"  copied {c}" for c in self.copied]
-        lines += [f"  unfinished (not copied) {u}" for u in self.unfinished]
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
-
-
-def merge_results(src_roots: Sequence[str | Path], dst_root: str | Path, *, echo: Callable[[str], None] | None = None) -> MergeSummary:
-    """Copy the finished run folders of ``src_roots`` into ``dst_root``.
-
-    A run folder already finished in ``dst_root`` (or in an earlier source) is left alone
-    when its files are identical; if they differ, nothing at all is copied and
-    :class:`~actionbench.core.errors.ResultsError` names both folders. Unfinished folders
-    (no ``DONE``) are never copied; an unfinished folder in ``dst_root`` is replaced by a
-    finished one.
-    """
-    dst_root = Path(dst_root)
-    srcs = [Path(s) for s in src_roots]
-    for s in srcs:
-        if not s.is_dir():
-            raise ResultsError(f"{s}: no such results folder")
-        if s.resolve() == dst_root.resolve():
-            raise ResultsError(f"{s}: is the destination itself")
-    plan: dict[Path, Path] = {}  # rel -> source folder
-    digests: dict[Path, dict[str, str]] = {}
-    identical: list[str] = []
-    unfinished: list[str] = []
-    conflicts: list[str] = []
-
-    def digest(folder: Path) -> dict[str, str]:
-        if folder not in digests:
-            digests[folder] = _tree_digest(folder)
-        return digests[folder]
-
-    for s in srcs:
-        unfinished += [str(s / u) for u in unfinished_runs(s)]
-        for rel, folder in finished_runs(s):
-            m = _manifest(folder)
-            if m.get("experiment") and m["experiment"] != rel.parts[0]:
-                raise ResultsError(f"{folder / 'manifest.json'}: experiment {m['experiment']!r} does not match its folder {rel.parts[0]!r}")
-            other = plan.get(rel)
-            if other is None and is_done(dst_root / rel):
-                other = dst_root / rel
-            if other is None:
-                plan[rel] = folder
-                continue
-            if digest(folder) == digest(other):
-                identical.append(str(rel))
-                continue
-            a, b = digest(other), digest(folder)
-            diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
-            conflicts.append(f"{rel}: {_describe(other)} and {_describe(folder)} are different finished runs "
-                             f"(files differ: {', '.join(diff[:5])}{' ...' if len(diff) > 5 else ''})")
-    if conflicts:
-        raise ResultsError(
-            "merge refused, nothing copied: " + "; ".join(conflicts)
-            + ". Keep one of each pair (delete or move the other folder) and merge again."
-        )
-    warnings = _hash_warnings(dst_root, plan)
-    copied = []
-    for rel, folder in sorted(plan.items()):
-        dst = dst_root / rel
-        tmp = _sibling_tmp(dst)
-        try:
-            shutil.rmtree(tmp)
-            shutil.copytree(folder, tmp, symlinks=False)
-            _install(tmp, dst)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        copied.append(str(rel))
-        if echo:
-            echo(f"copied {folder} -> {dst}")
-    return MergeSummary(copied, sorted(set(identical)), unfinished, warnings)
-
-
-def _training_config_key(m: dict[str, Any]) -> str | None:
-    """A run's config identity, without ``seeds`` (machines often split a sweep by seed)."""
-    cfg = m.get("config")
-    if isinstance(cfg, dict):
-        rest = {k: v for k, v in cfg.items() if k != "seeds"}
-        return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
-    return m.get("config_hash")
-
-
-def _hash_warnings(dst_root: Path, plan: dict[Path, Path]) -> list[str]:
-    """Runs of one experiment trained under different configs (e.g. different --set),
-    seeds aside."""
-    hashes: dict[str, dict[str, list[str]]] = {}
-    folders = {rel: f for rel, f in finished_runs(dst_root)} | plan
-    for rel, folder in folders.items():
-        if rel.parts[1] != "train":
-            continue
-        h = _training_config_key(_manifest(folder))
-        if h:
-            hashes.setdefault(rel.parts[0], {}).setdefault(h, []).append(str(rel))
-    return [f"{exp}: runs from {len(hs)} different configs ({', '.join(f'{h}: {len(v)} runs' for h, v in sorted(hs.items()))})"
-            for exp, hs in sorted(hashes.items()) if len(hs) > 1]
 
 
 # -- CLI entry points ------------------------------------------------------------------
