@@ -230,11 +230,11 @@ def fused_policy_value(netcfg, fusion: str):
                 pix = pix.astype(jnp.bfloat16)
             for j, f in enumerate(encoders(image_norm(pix), [net[f"CNN_{i}"] for net in nets])):
                 parts[j].append(f.reshape(lead + f.shape[-1:]))
+        if state_key:  # both networks read the same normalized state
+            state = normalize(obs[state_key], brax_networks.normalizer_select(normalizer_params, state_key))
+            parts = [p + [state] for p in parts]
         outs = []
         for j in range(2):
-            if state_key:
-                state = normalize(obs[state_key], brax_networks.normalizer_select(normalizer_params, state_key))
-                parts[j].append(state)
             out = mlp(nets[j]["MLP_0"], jnp.concatenate(parts[j], axis=-1))
             outs.append(out.astype(jnp.float32) if bf16 else out)
         return outs[0], jnp.squeeze(outs[1], axis=-1)
