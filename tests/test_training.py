@@ -361,13 +361,16 @@ import jax, numpy as np
 from test_training import ToyEnv, toy_ppo_cfg
 from actionbench.plugins.training.ppo import PPOTrainer
 assert jax.local_device_count() == 2, jax.devices()
-cfg = toy_ppo_cfg(num_devices=2)
-tr = PPOTrainer(ToyEnv(cfg.num_envs // 2), ToyEnv(cfg.num_eval_envs), cfg)
-st = tr.init(0)
-while int(st.epoch) < tr.num_epochs:
-    st, m = tr.run_epoch(st)  # asserts the state stays replicated across devices
-ev = tr.evaluate(st)
-print(json.dumps({"steps": st.env_steps, "loss": m["training/total_loss"], "reward": ev["eval/episode_reward"]}))
+res = {}
+for fusion in ("none", "block_diagonal"):  # the fused loss under pmap too
+    cfg = toy_ppo_cfg(num_devices=2, encoder_fusion=fusion)
+    tr = PPOTrainer(ToyEnv(cfg.num_envs // 2), ToyEnv(cfg.num_eval_envs), cfg)
+    st = tr.init(0)
+    while int(st.epoch) < tr.num_epochs:
+        st, m = tr.run_epoch(st)  # asserts the state stays replicated across devices
+    ev = tr.evaluate(st)
+    res[fusion] = {"steps": st.env_steps, "loss": m["training/total_loss"], "reward": ev["eval/episode_reward"]}
+print(json.dumps(res))
 """
 
 
@@ -394,7 +397,8 @@ def test_gather_pixel_shift_is_brax_pixel_shift(seed):
 
 
 def test_multi_device_data_parallel(tmp_path):
-    """pmap over 2 (fake) CPU devices: grads/normalizer pmean'ed, state stays replicated."""
+    """pmap over 2 (fake) CPU devices: grads/normalizer pmean'ed, state stays replicated; with
+    and without the fused encoders in the loss."""
     script = tmp_path / "multi.py"
     script.write_text(MULTI_DEVICE_SCRIPT)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
@@ -403,7 +407,10 @@ def test_multi_device_data_parallel(tmp_path):
     import json
 
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["steps"] == toy_ppo_cfg().num_timesteps and np.isfinite(res["loss"])
+    for r in res.values():
+        assert r["steps"] == toy_ppo_cfg().num_timesteps and np.isfinite(r["loss"])
+    # the fused loss is the same function: the same training up to float rounding
+    np.testing.assert_allclose(res["block_diagonal"]["loss"], res["none"]["loss"], rtol=1e-3, atol=1e-5)
 
 
 # -- real MJX env: smoke run, checkpoints, export, resume after SIGKILL ----------------
