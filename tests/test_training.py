@@ -689,8 +689,9 @@ def test_pixel_shift_gather_trains_bit_identical_to_brax_shift():
 
 
 def test_hashes_are_stable_across_added_fields():
-    """A run recorded before ``ppo.conv_dtype`` existed keeps its training hash (so it would
-    resume) and its config hash; setting the new field away from its default changes both."""
+    """A run recorded before ``ppo.conv_dtype`` (or ``ppo.encoder_fusion``) existed keeps its
+    training hash (so it would resume) and its config hash; setting the new field away from its
+    default changes both."""
     import json
 
     from actionbench.core.config import config_hash, validate_dict
@@ -705,6 +706,11 @@ def test_hashes_are_stable_across_added_fields():
     bf16 = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "conv_dtype": "bfloat16"}}, "bf16")
     assert training_hash(bf16, m["action_space"]) != m["training_hash"]
     assert config_hash(bf16) != m["config_hash"]
+    # likewise ppo.encoder_fusion (added 2026-12-14): "none" is the recorded run, a fusion is not
+    for fusion, same in (("none", True), ("grouped", False), ("block_diagonal", False)):
+        f = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "encoder_fusion": fusion}}, fusion)
+        assert (training_hash(f, m["action_space"]) == m["training_hash"]) is same, fusion
+        assert (config_hash(f) == m["config_hash"]) is same, fusion
     # result-neutral fields (ppo.pixel_shift: the same images either way) never enter a hash
     assert "pixel_shift" not in m["config"]["ppo"]
     for how in ("gather", "brax"):
