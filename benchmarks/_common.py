@@ -39,10 +39,10 @@ ENCODER_VARIANTS = {
     "bfloat16": ["ppo.conv_dtype=bfloat16"],
     "s2d-float32": ["ppo.conv1_space_to_depth=true"],
     "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
-    # the loss's policy and value encoders in one pass (ppo.encoder_fusion), on top of both options
-    "fused-s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=grouped"],
-    "fusedbd-s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=block_diagonal"],
 }
+# the loss's policy and value encoders in one pass (ppo.encoder_fusion), on top of both options
+ENCODER_VARIANTS["fused-s2d-bfloat16"] = ENCODER_VARIANTS["s2d-bfloat16"] + ["ppo.encoder_fusion=grouped"]
+ENCODER_VARIANTS["fusedbd-s2d-bfloat16"] = ENCODER_VARIANTS["s2d-bfloat16"] + ["ppo.encoder_fusion=block_diagonal"]
 
 #: PPO overrides of the benchmarks' ``--tiny`` CPU checks: a batch a few envs can fill
 TINY_PPO = ["ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2"]

@@ -48,8 +48,16 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-VARIANTS = ("float32", "bfloat16", "s2d-float32", "s2d-bfloat16", "fused-s2d-bfloat16", "fusedbd-s2d-bfloat16")
-FUSION = {"fused": "grouped", "fusedbd": "block_diagonal"}
+from _common import ENCODER_VARIANTS  # noqa: E402
+
+VARIANTS = tuple(ENCODER_VARIANTS)
+
+
+def variant_ppo(experiment: str, variant: str):
+    """The experiment's PPO config with the variant's overrides: what every row is built from."""
+    from actionbench.core.experiments import load_experiment
+
+    return load_experiment(experiment, ENCODER_VARIANTS[variant])[0].ppo
 
 
 def main(argv=None) -> int:
@@ -93,20 +101,15 @@ def main(argv=None) -> int:
     normalizer = P.normalizer_template(obs_size)
     params = (base.policy_network.init(k_init), base.value_network.init(k_init))
 
-    def netcfg(variant):
-        return {**P.network_config(obs_size, 8, cfg.ppo), "conv_dtype": "bfloat16" if variant.endswith("bfloat16") else "float32",
-                "conv1_space_to_depth": "s2d" in variant}
-
-    def both(variant, n):
+    def both(ppo_cfg, n):
         """(normalizer, policy params, value params, obs) -> both outputs, fused or not"""
-        fusion = FUSION.get(variant.split("-")[0])
-        if fusion:
+        if ppo_cfg.encoder_fusion != "none":
             from actionbench.plugins.training.encoders import fused_policy_value
 
-            return fused_policy_value(netcfg(variant), fusion)
+            return fused_policy_value(P.network_config(obs_size, 8, ppo_cfg), ppo_cfg.encoder_fusion)
         return lambda nz, pp, vp, o: (n.policy_network.apply(nz, pp, o), n.value_network.apply(nz, vp, o))
 
-    ref = jax.jit(lambda o: both("float32", base)(normalizer, params[0], params[1], o))(obs)
+    ref = jax.jit(lambda o: both(cfg.ppo, base)(normalizer, params[0], params[1], o))(obs)
     raw: dict = {}
 
     def save_now(final=False):
@@ -118,8 +121,9 @@ def main(argv=None) -> int:
             "git_sha": git_sha(), "packages": package_versions(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
 
     for variant in a.variants:
-        n = P.make_networks(netcfg(variant))
-        fn = both(variant, n)
+        ppo_cfg = variant_ppo(a.experiment, variant)
+        n = P.make_networks(P.network_config(obs_size, 8, ppo_cfg))
+        fn = both(ppo_cfg, n)
         got = jax.jit(lambda o: fn(normalizer, params[0], params[1], o))(obs)
         diff = max(float(jnp.max(jnp.abs(g - r))) for g, r in zip(got, ref))
         exact_tol = 1e-3 if variant.startswith("s2d-float32") else None

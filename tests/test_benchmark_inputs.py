@@ -115,7 +115,8 @@ def test_benchmark_speed_variants_are_the_configs_their_names_say():
     encoders = _load("encoder_variants")
     assert set(encoders.VARIANTS) <= set(ENCODER_VARIANTS)
     expected_fusion = {"fused": "grouped", "fusedbd": "block_diagonal"}
-    assert encoders.FUSION == expected_fusion  # how encoder_variants.py reads the names
+    for name in encoders.VARIANTS:  # what encoder_variants.py builds each row from
+        assert encoders.variant_ppo("fig-pick-sim", name).encoder_fusion == expected_fusion.get(name.split("-")[0], "none"), name
     for name, overrides in ENCODER_VARIANTS.items():
         ppo = load_experiment("fig-pick-sim", overrides)[0].ppo
         assert ppo.conv_dtype == ("bfloat16" if name.endswith("bfloat16") else "float32"), name

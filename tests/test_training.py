@@ -309,6 +309,17 @@ def _jaxpr_eqns(jaxpr):
                     yield from _jaxpr_eqns(inner)
 
 
+def assert_grads_match(got, want, rtol, every_param_moves=True):
+    """Each leaf of gradient tree ``got`` within ``rtol`` of ``want``'s, relative to that
+    leaf's largest entry; with ``every_param_moves`` each of ``want``'s leaves is nonzero."""
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(got), jax.tree_util.tree_leaves(want)):
+        scale = float(jnp.max(jnp.abs(y)))
+        if every_param_moves:
+            assert scale > 0, jax.tree_util.keystr(path)  # every parameter gets a gradient
+        err = float(jnp.max(jnp.abs(x - y))) / max(scale, 1e-12)
+        assert err < rtol, (jax.tree_util.keystr(path), err)
+
+
 @pytest.mark.parametrize("conv_dtype", ["float32", "bfloat16"])
 def test_space_to_depth_first_conv_is_the_same_network(conv_dtype):
     """``ppo.conv1_space_to_depth``: brax's parameters unchanged, no strided convolution
@@ -347,11 +358,7 @@ def test_space_to_depth_first_conv_is_the_same_network(conv_dtype):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5 if f32 else 0.02)
         ga = jax.grad(lambda q: jnp.sum(getattr(s2d, net).apply(norm, q, obs)))(p)
         gb = jax.grad(lambda q: jnp.sum(getattr(ref, net).apply(norm, q, obs)))(p)
-        for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
-            scale = float(jnp.max(jnp.abs(y)))
-            assert scale > 0, jax.tree_util.keystr(path)  # every parameter gets a gradient
-            err = float(jnp.max(jnp.abs(x - y))) / scale
-            assert err < (1e-4 if f32 else 0.1), (jax.tree_util.keystr(path), err)
+        assert_grads_match(ga, gb, 1e-4 if f32 else 0.1)
 
 
 MULTI_DEVICE_SCRIPT = r"""
@@ -587,11 +594,7 @@ def test_fused_encoders_are_both_networks(fusion, conv_dtype, s2d):
         return lambda p: jnp.sum(fn(p)[0] * weights) + jnp.sum(jnp.cos(fn(p)[1]))
 
     ga, gb = jax.grad(scalar(fused))(params), jax.grad(scalar(plain))(params)
-    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
-        scale = float(jnp.max(jnp.abs(y)))
-        assert scale > 0, jax.tree_util.keystr(path)
-        err = float(jnp.max(jnp.abs(x - y))) / scale
-        assert err < (1e-4 if f32 else 0.1), (jax.tree_util.keystr(path), err)
+    assert_grads_match(ga, gb, 1e-4 if f32 else 0.1)
     convs = [e for e in _jaxpr_eqns(jax.make_jaxpr(fused)(params).jaxpr) if e.primitive.name == "conv_general_dilated"]
     assert len(convs) == 3, len(convs)
     groups = [e.params["feature_group_count"] for e in convs]
@@ -651,10 +654,7 @@ def test_fused_encoder_loss_is_brax_loss(fusion):
     np.testing.assert_allclose(float(la), float(lb), rtol=1e-5, atol=1e-6)
     for k in mb:
         np.testing.assert_allclose(np.asarray(ma[k]), np.asarray(mb[k]), rtol=1e-4, atol=1e-6, err_msg=k)
-    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(ga), jax.tree_util.tree_leaves(gb)):
-        scale = float(jnp.max(jnp.abs(y)))
-        err = float(jnp.max(jnp.abs(x - y))) / max(scale, 1e-12)
-        assert err < 1e-4, (jax.tree_util.keystr(path), err)
+    assert_grads_match(ga, gb, 1e-4, every_param_moves=False)
 
     def n_convs(tr):
         jaxpr = jax.make_jaxpr(lambda *a: tr.loss_fn(*a)[0])(*args).jaxpr

@@ -95,10 +95,15 @@ def _ints(v) -> tuple:
     return (1,) if v is None else tuple(v) if isinstance(v, (tuple, list)) else (int(v),)
 
 
+def _s2d_fits(kernel: int, stride: int) -> bool:
+    """A square SAME convolution :func:`space_to_depth_conv` computes: strided, kernel divisible by the stride."""
+    return stride > 1 and kernel % stride == 0
+
+
 def _s2d_applies(m) -> bool:
     strides, ks = _ints(m.strides), _ints(m.kernel_size)
-    return (m.padding == "SAME" and len(set(strides)) == 1 and strides[0] > 1 and len(ks) == 2 and len(set(ks)) == 1
-            and ks[0] % strides[0] == 0 and m.feature_group_count == 1
+    return (m.padding == "SAME" and len(set(strides)) == 1 and len(ks) == 2 and len(set(ks)) == 1
+            and _s2d_fits(ks[0], strides[0]) and m.feature_group_count == 1
             and set(_ints(m.kernel_dilation)) == {1} and set(_ints(m.input_dilation)) == {1})
 
 
@@ -148,7 +153,7 @@ def _block_diagonal(kernels):
 
 
 def _conv(x, kernel, bias, stride, s2d, groups):
-    if s2d and stride > 1 and kernel.shape[0] % stride == 0:
+    if s2d and _s2d_fits(kernel.shape[0], stride):
         return space_to_depth_conv(x, kernel, bias, stride, groups)
     y = jax.lax.conv_general_dilated(x, kernel, (stride, stride), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"),
                                      feature_group_count=groups)
