@@ -124,6 +124,34 @@ def test_robot_io_on_a_fake_driver_plumbs_commands_and_state():
     assert not drv.connected
 
 
+class ShortStoppingDriver(FakeDriver):
+    """Ends each joint move ``short`` rad before the target on joint 7 (franka-sim's lag)."""
+
+    def __init__(self, short):
+        super().__init__()
+        self.short = list(short)
+
+    def move_to_joints(self, q, speed_factor=0.1, min_duration_s=None):
+        super().move_to_joints(q, speed_factor, min_duration_s)
+        self.q[6] -= self.short.pop(0) if self.short else 0.0
+
+
+def test_homing_recommands_until_the_pose_is_reached_and_else_raises():
+    drv = ShortStoppingDriver([0.022, 0.0])
+    io = FrankyRobotIO(drv, None, grasp=GraspParams(settle_s=0.0))
+    io.move_to_joints(HOME, duration=2.0)
+    moves = [c for c in drv.calls if c[0] == "move"]
+    assert len(moves) == 2 and moves[0][3] == 2.0 and moves[1][3] is None  # the re-command covers the residual only
+    np.testing.assert_allclose(drv.q, HOME)
+    drv = ShortStoppingDriver([0.004])  # inside homing_tolerance: one move
+    FrankyRobotIO(drv, None).move_to_joints(HOME)
+    assert sum(c[0] == "move" for c in drv.calls) == 1
+    drv = ShortStoppingDriver([0.02] * 5)
+    with pytest.raises(DriverError, match=r"after 3 moves joint 7 is still 0.0200 rad"):
+        FrankyRobotIO(drv, None, homing_attempts=3).move_to_joints(HOME)
+    assert sum(c[0] == "move" for c in drv.calls) == 3
+
+
 def test_robot_io_from_backend_params_builds_its_parts():
     from types import SimpleNamespace
 

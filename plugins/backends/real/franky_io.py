@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..robot_io import Measurement, RobotIO
 from .camera import RealSenseCamera
-from .driver import ArmDriver, CollisionThresholds, FrankyDriver
+from .driver import ArmDriver, CollisionThresholds, DriverError, FrankyDriver
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +78,8 @@ class FrankyIOParams(BaseModel):
     limit_rate: bool = Field(True, description="libfranka's rate limiter on streamed commands.")
     with_gripper: bool = Field(True, description="Connect to the Franka Hand.")
     homing_speed_factor: float = Field(0.15, gt=0.0, le=1.0, description="Dynamics factor of move_to_joints.")
+    homing_tolerance: float = Field(5e-3, gt=0.0, description="move_to_joints re-commands the pose until every joint is this close [rad].")
+    homing_attempts: int = Field(3, ge=1, description="Moves move_to_joints makes before it gives up with a DriverError.")
     ee_source: Literal["robot", "fk"] = Field(
         "robot", description="Measurement.ee_pos/ee_rot from the robot's O_T_EE (Desk's end effector) or from the project's Panda FK of q."
     )
@@ -110,6 +112,8 @@ class FrankyRobotIO(RobotIO):
         grasp: GraspParams | None = None,
         ee_source: str = "robot",
         homing_speed_factor: float = 0.15,
+        homing_tolerance: float = 5e-3,
+        homing_attempts: int = 3,
         connect: bool = True,
         first_frame_timeout_s: float = 2.0,
     ):
@@ -117,6 +121,7 @@ class FrankyRobotIO(RobotIO):
             params = _io_params(driver, camera)
             driver, camera = _build(params)
             ctrl_dt, grasp, ee_source, homing_speed_factor = params.ctrl_dt, params.grasp, params.ee_source, params.homing_speed_factor
+            homing_tolerance, homing_attempts = params.homing_tolerance, params.homing_attempts
             if params.impedance_k is not None:
                 self._pending_impedance = (params.impedance_k, params.impedance_d)
         self.driver = driver
@@ -125,6 +130,8 @@ class FrankyRobotIO(RobotIO):
         self.grasp = grasp or GraspParams()
         self.ee_source = ee_source
         self.homing_speed_factor = homing_speed_factor
+        self.homing_tolerance = float(homing_tolerance)
+        self.homing_attempts = int(homing_attempts)
         self.first_frame_timeout_s = first_frame_timeout_s
         self._next_tick: float | None = None
         self._last_overrun = 0.0
@@ -251,8 +258,27 @@ class FrankyRobotIO(RobotIO):
                 self._next_tick = now
 
     def move_to_joints(self, q: np.ndarray, duration: float = 3.0) -> None:
+        """Point-to-point move, repeated until every joint is within ``homing_tolerance``.
+
+        Why repeat: a joint motion ends when its trajectory does, and the robot then holds
+        wherever the arm is. A real Panda's joint controller tracks to ~1e-4 rad, so one
+        move arrives; franka-sim's servo lags joint 7 and, when its physics thread runs
+        behind (a loaded CI machine), stopped 0.011-0.022 rad short. Each start pose of a
+        trial is meant to be the same, so homing checks arrival instead of trusting it.
+        """
         self._next_tick = None
-        self.driver.move_to_joints(np.asarray(q, dtype=float), speed_factor=self.homing_speed_factor, min_duration_s=duration)
+        q = np.asarray(q, dtype=float).reshape(7)
+        for attempt in range(1, self.homing_attempts + 1):
+            # the first move takes `duration`; a re-command only covers the residual
+            self.driver.move_to_joints(q, speed_factor=self.homing_speed_factor, min_duration_s=duration if attempt == 1 else None)
+            err = np.abs(np.asarray(self.driver.read_state().q, dtype=float) - q)
+            if float(err.max()) <= self.homing_tolerance:
+                return
+            log.info("homing attempt %d ended %.4f rad from the target on joint %d; moving again", attempt, err.max(), int(err.argmax()) + 1)
+        raise DriverError(
+            f"move_to_joints: after {self.homing_attempts} moves joint {int(err.argmax()) + 1} is still "
+            f"{err.max():.4f} rad from its target (homing_tolerance {self.homing_tolerance} rad)"
+        )
 
     def recover(self) -> None:
         if not self.driver.recover():
