@@ -467,9 +467,10 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
         while time.monotonic() - t_last < 0.9:
             st = driver.read_state()
             samples.append((st.t - t_last, st.dq_d[0], st.qd[0]))
+            time.sleep(0.001)  # a control loop sleeps between reads; a spinning one starves the watchdog's thread
         failed = [iv.reason for iv in layer.interventions if iv.kind == "watchdog" and "FAILED" in iv.reason]
         assert not failed, failed
-        (last, t_stop), = layer.watchdog_stops
+        (last, t_stop, t_stop_returned), = layer.watchdog_stops
         assert last == t_last
         t = np.array([s[0] for s in samples])
         dq_d = np.array([s[1] for s in samples])
@@ -484,10 +485,13 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
         measured_rest = t[np.argmax((np.abs(dq) < 0.02) & (t > 0))]
         with capsys.disabled():
             print(
-                f"\nwatchdog on franka-sim: stop issued {1e3 * (t_stop - t_last):.0f} ms after the last command, "
+                f"\nwatchdog on franka-sim: stop issued {1e3 * (t_stop - t_last):.0f} ms after the last command "
+                f"(franky's stop call returned {1e3 * (t_stop_returned - t_stop):.0f} ms later), "
                 f"commanded velocity 0 after {1e3 * commanded_rest:.0f} ms, measured |dq| < 0.02 after {1e3 * measured_rest:.0f} ms"
             )
-        assert t_stop - t_last <= 0.1 + 0.03  # the watchdog fires on time
+        # the watchdog fires on time (issued; until 2026-12-14 this read the time the stop call
+        # returned, which adds franky's motion switch: 188 ms once on a loaded machine)
+        assert t_stop - t_last <= 0.1 + 0.03
         # and the stop takes effect: a 0.3 rad/s joint decelerates in ~40 ms within the
         # FR3's limits; the rest is how long franky's (non-real-time here) control thread
         # takes to switch motions on a loaded 2-core machine: 45-320 ms seen

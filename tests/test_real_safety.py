@@ -295,9 +295,10 @@ def test_watchdog_stops_within_the_timeout():
     time.sleep(0.3)
     stops = [c for c in robot.names() if c == "stop"]
     assert len(stops) == 1  # once, not every watchdog tick
-    (last, t_stop), = layer.watchdog_stops
+    (last, t_issued, t_returned), = layer.watchdog_stops
     assert last == t_cmd
-    assert 0.1 <= t_stop - last <= 0.1 + 0.03
+    assert 0.1 <= t_issued - last <= 0.1 + 0.03
+    assert t_issued <= t_returned
     assert [iv.kind for iv in layer.interventions].count("watchdog") == 1
     # a fresh command re-arms it; an explicit stop disarms it
     layer.send_joint_velocity(np.zeros(7))

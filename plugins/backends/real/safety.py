@@ -208,7 +208,9 @@ class SafetyLayer(RobotIO):
 
         self.interventions: list[Intervention] = []
         self.dry_run_log: deque = deque(maxlen=100_000)  # (time, what, value) not sent in dry-run
-        self.watchdog_stops: list[tuple[float, float]] = []  # (last command time, stop time)
+        # (last command, stop issued, stop returned): issuing is the watchdog's timing; the
+        # return adds the driver's motion switch (franky, non-real-time: tens of ms under load)
+        self.watchdog_stops: list[tuple[float, float, float]] = []
         self._iv_lock = threading.Lock()
         self._cmd_lock = threading.RLock()  # serialises arm commands and the watchdog's stop
         self._last: Measurement | None = None
@@ -595,11 +597,11 @@ class SafetyLayer(RobotIO):
                         self._last_cmd_t = self._clock()
                         self._record("watchdog", f"stop after {(now - last) * 1e3:.0f} ms without a command FAILED: {exc}", level=logging.ERROR)
                         continue
-                    t_stop = self._clock()
+                    t_returned = self._clock()
                     self._armed = False
                     self._last_vel_cmd = np.zeros(7)
                     self._last_cmd_kind = "stop"
-                    self.watchdog_stops.append((last, t_stop))
+                    self.watchdog_stops.append((last, now, t_returned))
                 self._record(
                     "watchdog",
                     f"no arm command for {(now - last) * 1e3:.0f} ms (timeout {p.watchdog_timeout_s * 1e3:.0f} ms): stopped",
