@@ -50,3 +50,69 @@ def test_compilation_cache_round_trip(tmp_path):
 @pytest.mark.parametrize("args", [[], ["unpack"], ["frobnicate"]])
 def test_cache_script_refuses_bad_use(args):
     assert _run(*args).returncode != 0
+
+
+# -- ingest.py: a device call's results tarball -> the repo's run records ---------------
+
+def _ingest_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_gpu_ingest", ROOT / "benchmarks" / "gpu" / "ingest.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _run_dir(root: Path, space: str, steps: int, done: bool, task="PandaPickCuboid", exp="fig-pick-sim"):
+    import json
+
+    run = root / exp / "train" / space / "seed0"
+    run.mkdir(parents=True)
+    (run / "manifest.json").write_text(json.dumps({"env_steps": steps, "config": {"task": {"kind": task}}}))
+    (run / "metrics.csv").write_text(f"step\n{steps}\n")
+    (run / "policy.npz").write_bytes(b"policy-%d" % steps)
+    if done:
+        (run / "DONE").write_text("")
+    else:
+        (run / "checkpoints").mkdir()
+        (run / "checkpoints" / "ckpt_0001.npz").write_bytes(b"ckpt")
+    return run
+
+
+def _tarball(src: Path, dest: Path) -> Path:
+    import tarfile
+
+    with tarfile.open(dest, "w:gz") as tf:
+        tf.add(src, arcname=".")
+    return dest
+
+
+def test_ingest_replaces_records_keeps_the_old_ones_ships_and_parks_unfinished_runs(tmp_path):
+    ingest = _ingest_module().ingest
+    repo, res = tmp_path / "repo", tmp_path / "res"
+    old = _run_dir(repo / "docs" / "runs" / "seed0", "ee_pose_increment", 1_700_000, True)
+    (old / "policy.npz").unlink()  # a record holds no policy
+    _run_dir(res, "ee_pose_increment", 15_000_000, True)
+    _run_dir(res, "joint_velocity", 3_000_000, False)
+    lines = ingest(_tarball(res, tmp_path / "r.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-14")
+    assert (old / "metrics.csv").read_text() == "step\n15000000\n" and (old / "DONE").exists()
+    assert not (old / "policy.npz").exists()  # the record is manifest, metrics, DONE only
+    gone = repo / "docs" / "runs" / "superseded" / "short-2026-12-14" / "fig-pick-sim" / "train" / "ee_pose_increment" / "seed0"
+    assert (gone / "metrics.csv").read_text() == "step\n1700000\n"
+    assert (repo / "plugins" / "policies" / "shipped" / "PandaPickCuboid" / "ee_pose_increment.npz").read_bytes() == b"policy-15000000"
+    parked = repo / ".resume" / "fig-pick-sim" / "fig-pick-sim" / "train" / "joint_velocity" / "seed0"
+    assert (parked / "checkpoints" / "ckpt_0001.npz").read_bytes() == b"ckpt"
+    assert not (repo / "docs" / "runs" / "seed0" / "fig-pick-sim" / "train" / "joint_velocity").exists()
+    assert any(line.startswith("next: actionbench report fig-pick-sim") for line in lines)
+
+
+def test_ingest_refuses_a_shorter_run_and_changes_nothing(tmp_path):
+    ingest = _ingest_module().ingest
+    repo, res = tmp_path / "repo", tmp_path / "res"
+    old = _run_dir(repo / "docs" / "runs" / "seed0", "joint_velocity", 15_000_000, True)
+    _run_dir(res, "ee_pose_increment", 15_000_000, True)  # fine on its own, but in the same tarball
+    _run_dir(res, "joint_velocity", 2_000_000, True)
+    before = _digest(repo)
+    with pytest.raises(SystemExit, match=r"joint_velocity/seed0 trained 2,000,000 env steps, fewer than the record's 15,000,000"):
+        ingest(_tarball(res, tmp_path / "r.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-14")
+    assert _digest(repo) == before and (old / "metrics.csv").read_text() == "step\n15000000\n"
