@@ -262,9 +262,10 @@ class FrankyRobotIO(RobotIO):
 
         Why repeat: a joint motion ends when its trajectory does, and the robot then holds
         wherever the arm is. A real Panda's joint controller tracks to ~1e-4 rad, so one
-        move arrives; franka-sim's servo lags joint 7 and, when its physics thread runs
-        behind (a loaded CI machine), stopped 0.011-0.022 rad short. Each start pose of a
-        trial is meant to be the same, so homing checks arrival instead of trusting it.
+        move arrives; franka-sim's idle hold keeps the arm where the motion's end found it,
+        and on a loaded CI machine that was 0.011-0.022 rad short on joint 7 (two suite runs
+        in three, 2026-12-14). Each trial is meant to start from the same pose, so homing
+        checks arrival instead of trusting it.
         """
         self._next_tick = None
         q = np.asarray(q, dtype=float).reshape(7)

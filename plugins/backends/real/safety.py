@@ -208,8 +208,8 @@ class SafetyLayer(RobotIO):
 
         self.interventions: list[Intervention] = []
         self.dry_run_log: deque = deque(maxlen=100_000)  # (time, what, value) not sent in dry-run
-        # (last command, stop issued, stop returned): issuing is the watchdog's timing; the
-        # return adds the driver's motion switch (franky, non-real-time: tens of ms under load)
+        # (last command, stop issued, stop returned): issuing is the watchdog's own timing;
+        # the return adds however long the driver's stop call blocked
         self.watchdog_stops: list[tuple[float, float, float]] = []
         self._iv_lock = threading.Lock()
         self._cmd_lock = threading.RLock()  # serialises arm commands and the watchdog's stop
