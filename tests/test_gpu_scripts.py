@@ -116,3 +116,16 @@ def test_ingest_refuses_a_shorter_run_and_changes_nothing(tmp_path):
     with pytest.raises(SystemExit, match=r"joint_velocity/seed0 trained 2,000,000 env steps, fewer than the record's 15,000,000"):
         ingest(_tarball(res, tmp_path / "r.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-14")
     assert _digest(repo) == before and (old / "metrics.csv").read_text() == "step\n15000000\n"
+
+
+def test_ingest_names_a_broken_manifest_and_changes_nothing(tmp_path):
+    from actionbench.core.errors import ResultsError
+
+    ingest = _ingest_module().ingest
+    repo, res = tmp_path / "repo", tmp_path / "res"
+    _run_dir(repo / "docs" / "runs" / "seed0", "joint_velocity", 15_000_000, True)
+    (_run_dir(res, "joint_velocity", 15_000_000, True) / "manifest.json").write_text("{not json")
+    before = _digest(repo)
+    with pytest.raises(ResultsError, match=r"joint_velocity/seed0/manifest.json: not valid JSON"):
+        ingest(_tarball(res, tmp_path / "r.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-14")
+    assert _digest(repo) == before

@@ -1,6 +1,6 @@
 """Bring a device call's training results (``results-<tag>.tar.gz`` from train.sh) into the repo.
 
-    python3 benchmarks/gpu/ingest.py /path/to/results-fig-pick-sim.tar.gz --why short --ship
+    python3 benchmarks/gpu/ingest.py /path/to/results-fig-pick-sim.tar.gz --why short --ship   # in the project venv
 
 For every finished run in the tarball (it has ``DONE``), its record (``manifest.json``,
 ``metrics.csv``, ``DONE``) replaces the one under ``docs/runs/seed0/<exp>/train/<space>/seed<k>/``;
@@ -19,29 +19,29 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import shutil
 import sys
 import tarfile
 import tempfile
 from pathlib import Path
 
+from actionbench.core.errors import ResultsError
+from actionbench.core.results import is_done
+from actionbench.plugins.report.results_io import read_manifest  # a bad manifest: ResultsError naming the file
+
 REPO = Path(__file__).resolve().parents[2]
 RECORD = ("manifest.json", "metrics.csv", "DONE")
 
 
 def runs_in(tree: Path):
-    """(experiment, space, seed dir name, run dir) for each run folder of a results tree."""
-    for manifest in sorted(tree.glob("*/train/*/seed*/manifest.json")):
-        run = manifest.parent
-        yield run.parents[2].name, run.parent.name, run.name, run
+    """(experiment, space, seed dir name, run dir, manifest) for each run folder of a results tree."""
+    for path in sorted(tree.glob("*/train/*/seed*/manifest.json")):
+        run = path.parent
+        yield run.parents[2].name, run.parent.name, run.name, run, read_manifest(path)
 
 
-def env_steps(run: Path) -> int:
-    try:
-        return int(json.loads((run / "manifest.json").read_text()).get("env_steps") or 0)
-    except (OSError, ValueError):
-        return 0
+def env_steps(manifest: dict) -> int:
+    return int(manifest.get("env_steps") or 0)
 
 
 def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, today: str | None = None) -> list[str]:
@@ -52,19 +52,24 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tarball) as tf:
             tf.extractall(tmp, filter="data")
-        runs = list(runs_in(Path(tmp)))
+        try:
+            runs = list(runs_in(Path(tmp)))
+        except ResultsError as exc:  # name the tarball's member, not the temporary folder it was unpacked to
+            raise ResultsError(str(exc).replace(tmp, f"{tarball}:")) from None
         # check every run before touching the repo, so a refusal leaves nothing half-moved
-        for exp, space, seed, run in runs:
+        for exp, space, seed, run, manifest in runs:
             old = records / exp / "train" / space / seed
-            if (run / "DONE").exists() and old.exists() and env_steps(run) < env_steps(old) and not force:
-                sys.exit(f"error: {tarball}: {exp}/train/{space}/{seed} trained {env_steps(run):,} env steps, fewer than "
-                         f"the record's {env_steps(old):,} in {old}; nothing was changed (--force replaces it anyway)")
-        for exp, space, seed, run in runs:
+            if is_done(run) and old.exists() and not force:
+                steps, old_steps = env_steps(manifest), env_steps(read_manifest(old / "manifest.json"))
+                if steps < old_steps:
+                    sys.exit(f"error: {tarball}: {exp}/train/{space}/{seed} trained {steps:,} env steps, fewer than "
+                             f"the record's {old_steps:,} in {old}; nothing was changed (--force replaces it anyway)")
+        for exp, space, seed, run, manifest in runs:
             rel = Path(exp) / "train" / space / seed
-            if not (run / "DONE").exists():
+            if not is_done(run):
                 dest = repo / ".resume" / exp / rel
                 shutil.copytree(run, dest, dirs_exist_ok=True)
-                lines.append(f"unfinished {rel} at {env_steps(run):,} env steps -> {dest}")
+                lines.append(f"unfinished {rel} at {env_steps(manifest):,} env steps -> {dest}")
                 continue
             old = records / rel
             moved = old.exists()
@@ -76,9 +81,9 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
             old.mkdir(parents=True, exist_ok=True)
             for name in RECORD:
                 shutil.copy2(run / name, old / name)
-            lines.append(f"record   {rel}: {env_steps(run):,} env steps" + (f" (old record -> {superseded / rel})" if moved else ""))
+            lines.append(f"record   {rel}: {env_steps(manifest):,} env steps" + (f" (old record -> {superseded / rel})" if moved else ""))
             if ship and seed == "seed0":
-                task = json.loads((run / "manifest.json").read_text())["config"]["task"]["kind"]
+                task = manifest["config"]["task"]["kind"]
                 target = repo / "plugins" / "policies" / "shipped" / task / f"{space}.npz"
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(run / "policy.npz", target)
@@ -102,7 +107,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not args.tarball.is_file():
         sys.exit(f"error: {args.tarball}: no such file")
-    for line in ingest(args.tarball, args.why, args.ship, args.force):
+    try:
+        lines = ingest(args.tarball, args.why, args.ship, args.force)
+    except ResultsError as exc:
+        sys.exit(f"error: {exc}")
+    for line in lines:
         print(line)
     return 0
 
