@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 
 from actionbench.core.errors import ResultsError
-from actionbench.core.results import is_done
+from actionbench.core.results import is_done, train_dir
 from actionbench.plugins.report.results_io import read_manifest  # a bad manifest: ResultsError naming the file
 
 REPO = Path(__file__).resolve().parents[2]
@@ -34,10 +34,12 @@ RECORD = ("manifest.json", "metrics.csv", "DONE")
 
 
 def runs_in(tree: Path):
-    """(experiment, space, seed dir name, run dir, manifest) for each run folder of a results tree."""
-    for path in sorted(tree.glob("*/train/*/seed*/manifest.json")):
+    """(experiment, space, seed, run dir, manifest) for each run folder (core.results.train_dir) of a results tree."""
+    for path in sorted(tree.glob(str(train_dir(Path(), "*", "*", "*")) + "/manifest.json")):
         run = path.parent
-        yield run.parents[2].name, run.parent.name, run.name, run, read_manifest(path)
+        if not run.name.removeprefix("seed").isdigit():
+            continue  # not a run folder
+        yield run.parents[2].name, run.parent.name, int(run.name.removeprefix("seed")), run, read_manifest(path)
 
 
 def env_steps(manifest: dict) -> int:
@@ -58,14 +60,14 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
             raise ResultsError(str(exc).replace(tmp, f"{tarball}:")) from None
         # check every run before touching the repo, so a refusal leaves nothing half-moved
         for exp, space, seed, run, manifest in runs:
-            old = records / exp / "train" / space / seed
+            old = train_dir(records, exp, space, seed)
             if is_done(run) and old.exists() and not force:
                 steps, old_steps = env_steps(manifest), env_steps(read_manifest(old / "manifest.json"))
                 if steps < old_steps:
-                    sys.exit(f"error: {tarball}: {exp}/train/{space}/{seed} trained {steps:,} env steps, fewer than "
+                    sys.exit(f"error: {tarball}: {train_dir(Path(), exp, space, seed)} trained {steps:,} env steps, fewer than "
                              f"the record's {old_steps:,} in {old}; nothing was changed (--force replaces it anyway)")
         for exp, space, seed, run, manifest in runs:
-            rel = Path(exp) / "train" / space / seed
+            rel = train_dir(Path(), exp, space, seed)
             if not is_done(run):
                 dest = repo / ".resume" / exp / rel
                 shutil.copytree(run, dest, dirs_exist_ok=True)
@@ -82,7 +84,7 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
             for name in RECORD:
                 shutil.copy2(run / name, old / name)
             lines.append(f"record   {rel}: {env_steps(manifest):,} env steps" + (f" (old record -> {superseded / rel})" if moved else ""))
-            if ship and seed == "seed0":
+            if ship and seed == 0:
                 task = manifest["config"]["task"]["kind"]
                 target = repo / "plugins" / "policies" / "shipped" / task / f"{space}.npz"
                 target.parent.mkdir(parents=True, exist_ok=True)
