@@ -626,10 +626,16 @@ def test_impedance_mode_tracks_position_targets(sim_io):
         driver.set_impedance([200, 200, 200, 200, 300, 200, 50], [50, 50, 50, 20, 20, 20, 10])  # reference facts 9.7
         target = HOME + np.array([0.05, 0, 0, 0.05, 0, 0, 0])
         sim_io.wait_for_next_cycle()
-        for _ in range(25):
+        t0 = time.monotonic()
+        # stream the target for 1 s, and on (up to 5 s) until the arm is there: the sim's
+        # physics ran at 0.6-0.9x wall time on this machine, so 1 s of wall time is less for it
+        while True:
             sim_io.send_joint_position(target)
             sim_io.wait_for_next_cycle()
-        m = sim_io.read()
+            m = sim_io.read()
+            elapsed = time.monotonic() - t0
+            if elapsed >= 5.0 or (elapsed >= 1.0 and np.max(np.abs(m.q - target)) < 0.02):
+                break
         assert driver.robot.current_control_signal_type == driver._fr.ControlSignalType.Torques
         np.testing.assert_allclose(m.q, target, atol=0.02)
     finally:
