@@ -464,7 +464,7 @@ def test_joint_velocity_sequence(sim_io):
     # Steady-state speed on the physics' own clock. Neither clock the client sees is that
     # clock: franka-sim steps MuJoCo in one thread paced to wall time (slower under load) and
     # publishes states in another, and libfranka's robot time counts published states (1 ms
-    # each), which ran at 0.82-0.98 of wall time in probes here, and made joint 1's speed read
+    # each), which ran at 0.3-0.98x wall time in probes here, and made joint 1's speed read
     # 0.26 rad/s in a CI run. Joint 1's reported velocity is steady (std 3e-5 rad/s), so it is
     # checked directly and its displacement gives the physics time elapsed; joint 7's reported
     # velocity chatters (std 0.07 rad/s), so it is judged from its displacement over that time.
@@ -495,8 +495,16 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
             sim_io.wait_for_next_cycle()
         t_last = layer._last_cmd_t
         samples = []
-        rest_since = None  # read until 0.9 s have passed and the arm has been at rest for 0.15 s
-        while time.monotonic() - t_last < 0.9 or (rest_since is None or time.monotonic() - rest_since < 0.15) and time.monotonic() - t_last < 5.0:
+        rest_since = None
+
+        def keep_reading():
+            # 0.9 s at least, then until the arm has been at rest for 0.15 s (at most 5 s: a
+            # slow machine ran franka-sim's physics at 0.6-0.9x wall time)
+            since = time.monotonic() - t_last
+            rested = rest_since is not None and time.monotonic() - rest_since >= 0.15
+            return since < 0.9 or (not rested and since < 5.0)
+
+        while keep_reading():
             st = driver.read_state()
             samples.append((st.t - t_last, st.dq_d[0], st.qd[0]))
             resting = st.t > t_last and abs(st.dq_d[0]) < 1e-3 and abs(st.qd[0]) < 0.02
@@ -664,9 +672,10 @@ def test_robot_side_velocity_hold_stops_motion_within_100ms(sim_io, capsys):
     """The first line of the stale-command defence: every velocity target is a franky
     motion with a duration (``velocity_hold_s``, default 0.05 s = one 40 ms control period
     plus 10 ms of slack), so the robot's own 1 kHz loop ends it and brings the joints to
-    rest without a message from the host. Timed on the robot's clock, which franky's hold counts (franka-sim's state stream runs
-    slower than real time on a loaded 2-core machine; a real robot's clock is real time),
-    from the state read just after the last command."""
+    rest without a message from the host. Timed on the robot's clock, which franky's hold
+    counts (franka-sim's state stream runs slower than real time on a loaded 2-core
+    machine; a real robot's clock is real time), from the state read just after the last
+    command."""
     _home(sim_io)
     driver = sim_io.driver
     assert driver.velocity_hold_s == pytest.approx(0.05)
