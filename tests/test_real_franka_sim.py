@@ -446,7 +446,7 @@ def test_joint_position_sequence(sim_io, capsys):
 
 
 @pytest.mark.franka_sim
-def test_joint_velocity_sequence(sim_io):
+def test_joint_velocity_sequence(sim_io, capsys):
     _home(sim_io)
     q0 = sim_io.read().q
     v = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0, -0.2])
@@ -457,28 +457,29 @@ def test_joint_velocity_sequence(sim_io):
         sim_io.wait_for_next_cycle()
         if k >= 10:
             m = sim_io.read()
-            steady.append((m.t_state, m.q, m.qd))
+            steady.append((m.t_state, m.extra["robot_time_s"], m.q, m.qd))
     sim_io.send_joint_velocity(np.zeros(7))
-    time.sleep(0.4)
+    _settle(sim_io)  # at rest again (a wait for rest, not a fixed 0.4 s: the sim's clocks vary)
     m = sim_io.read()
     # Steady-state speed on the physics' own clock. Neither clock the client sees is that
     # clock: franka-sim steps MuJoCo in one thread paced to wall time (slower under load) and
     # publishes states in another, and libfranka's robot time counts published states (1 ms
-    # each), which ran at 0.3-0.98x wall time in probes here, and made joint 1's speed read
+    # each), which ran at 0.29-0.98x wall time here (printed below), and made joint 1's speed read
     # 0.26 rad/s in a CI run. Joint 1's reported velocity is steady (std 3e-5 rad/s), so it is
     # checked directly and its displacement gives the physics time elapsed; joint 7's reported
     # velocity chatters (std 0.07 rad/s), so it is judged from its displacement over that time.
-    (t_a, q_a, _), (t_b, q_b, _) = steady[0], steady[-1]
-    qd1 = np.mean([s[2][0] for s in steady])
+    (t_a, r_a, q_a, _), (t_b, r_b, q_b, _) = steady[0], steady[-1]
+    qd1 = np.mean([s[3][0] for s in steady])
     assert qd1 == pytest.approx(0.2, abs=0.03)  # joint 1's reported velocity
     physics_dt = (q_b[0] - q_a[0]) / qd1
     np.testing.assert_allclose((q_b - q_a) / physics_dt, v, atol=0.05)
     # 1 s of commands on the wall clock is about `rtf` seconds of physics
     rtf = physics_dt / (t_b - t_a)
+    with capsys.disabled():
+        print(f"\nfranka-sim clocks over the velocity stream: physics at {rtf:.2f}x wall time, robot clock at {(r_b - r_a) / (t_b - t_a):.2f}x")
     moved = m.q - q0
     assert moved[0] == pytest.approx(0.2 * rtf, abs=0.05) and moved[6] == pytest.approx(-0.2 * rtf, abs=0.05)
     np.testing.assert_allclose(moved[1:6], 0.0, atol=0.01)
-    _settle(sim_io)  # at rest again
 
 
 @pytest.mark.franka_sim

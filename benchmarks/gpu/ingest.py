@@ -60,11 +60,12 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
             raise ResultsError(str(exc).replace(tmp, f"{tarball}:")) from None
         # check every run before touching the repo, so a refusal leaves nothing half-moved
         for exp, space, seed, run, manifest in runs:
-            old = train_dir(records, exp, space, seed)
+            rel = train_dir(Path(), exp, space, seed)
+            old = records / rel
             if is_done(run) and old.exists() and not force:
                 steps, old_steps = env_steps(manifest), env_steps(read_manifest(old / "manifest.json"))
                 if steps < old_steps:
-                    sys.exit(f"error: {tarball}: {train_dir(Path(), exp, space, seed)} trained {steps:,} env steps, fewer than "
+                    sys.exit(f"error: {tarball}: {rel} trained {steps:,} env steps, fewer than "
                              f"the record's {old_steps:,} in {old}; nothing was changed (--force replaces it anyway)")
         for exp, space, seed, run, manifest in runs:
             rel = train_dir(Path(), exp, space, seed)
