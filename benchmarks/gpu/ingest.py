@@ -34,12 +34,14 @@ RECORD = ("manifest.json", "metrics.csv", "DONE")
 
 
 def runs_in(tree: Path):
-    """(experiment, space, seed, run dir, manifest) for each run folder (core.results.train_dir) of a results tree."""
+    """(experiment, space, seed, run dir, manifest, record path) for each run folder of a results tree; the record
+    path is the run's core.results.train_dir relative to a results root, the same under docs/runs/seed0 and .resume."""
     for path in sorted(tree.glob(str(train_dir(Path(), "*", "*", "*")) + "/manifest.json")):
         run = path.parent
         if not run.name.removeprefix("seed").isdigit():
             continue  # not a run folder
-        yield run.parents[2].name, run.parent.name, int(run.name.removeprefix("seed")), run, read_manifest(path)
+        exp, space, seed = run.parents[2].name, run.parent.name, int(run.name.removeprefix("seed"))
+        yield exp, space, seed, run, read_manifest(path), train_dir(Path(), exp, space, seed)
 
 
 def env_steps(manifest: dict) -> int:
@@ -59,16 +61,14 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
         except ResultsError as exc:  # name the tarball's member, not the temporary folder it was unpacked to
             raise ResultsError(str(exc).replace(tmp, f"{tarball}:")) from None
         # check every run before touching the repo, so a refusal leaves nothing half-moved
-        for exp, space, seed, run, manifest in runs:
-            rel = train_dir(Path(), exp, space, seed)
+        for exp, space, seed, run, manifest, rel in runs:
             old = records / rel
             if is_done(run) and old.exists() and not force:
                 steps, old_steps = env_steps(manifest), env_steps(read_manifest(old / "manifest.json"))
                 if steps < old_steps:
                     sys.exit(f"error: {tarball}: {rel} trained {steps:,} env steps, fewer than "
                              f"the record's {old_steps:,} in {old}; nothing was changed (--force replaces it anyway)")
-        for exp, space, seed, run, manifest in runs:
-            rel = train_dir(Path(), exp, space, seed)
+        for exp, space, seed, run, manifest, rel in runs:
             if not is_done(run):
                 dest = repo / ".resume" / exp / rel
                 shutil.copytree(run, dest, dirs_exist_ok=True)
