@@ -20,6 +20,10 @@ Each part runs in its own subprocess (its own peak memory, its own time limit):
   pad-and-crop shift; ``ours:N:fuse`` / ``ours:N:fusebd``: the loss's policy and value
   encoders in one pass (``ppo.encoder_fusion=grouped`` / ``block_diagonal``); variants
   combine with ``+``, e.g. ``ours:1024:bf16s2d+braxshift``, ``ours:1024:bf16s2d+fuse``.
+  ``ours:NxK``: K seeds batched in one process (``actionbench train --batch-seeds K``:
+  one env of K x N worlds, each seed its own N-world block and its own policy and
+  update); env steps/s counts all K seeds' steps, so it compares with ``ours:N`` as
+  what the card does per second for a multi-seed study (``ours:1024x4:s2d``).
 - ``playground:N``: Playground's ``PandaPickCubeCartesian`` with
   ``manipulation_params.brax_vision_ppo_config`` and its own env and wrapper, trained by
   brax's ``ppo.train`` (through our ``device_put_replicated`` shim), shortened to
@@ -104,7 +108,7 @@ def child_ours(a) -> None:
     from actionbench.plugins.backends.mjx_env import MJXEnv
     from actionbench.plugins.training.ppo import PPOTrainer
 
-    n = a.envs
+    n, k = a.envs, a.seeds
     ov = [f"ppo.num_envs={n}", f"ppo.num_eval_envs={n}"]
     if a.tiny:
         from _common import TINY_PPO
@@ -120,16 +124,20 @@ def child_ours(a) -> None:
     total_steps = a.warmup_steps + a.train_steps
     cfg, _ = load_experiment(a.experiment, ["ppo.num_evals=2", f"ppo.num_timesteps={total_steps * per_step}"] + ov)
     spec = make_env_spec(cfg, a.action_space)
-    env = MJXEnv(spec, cfg.ppo.num_envs // cfg.ppo.num_devices)
-    trainer = PPOTrainer(env, None, cfg.ppo)
+    from actionbench.plugins.randomizers.model_dr import dr_key
+
+    env = MJXEnv(spec, cfg.ppo.num_envs // cfg.ppo.num_devices * k, dr_keys=[dr_key(s) for s in range(k)])
+    trainer = PPOTrainer(env, None, cfg.ppo, num_seeds=k)
     t_build = time.perf_counter() - t0
-    base = {"part": f"ours:{n}", "card": card_name(), "num_envs": n, "batch_size": c.batch_size,
+    all_seeds = per_step * k  # env steps of one training step, every seed's
+    base = {"part": f"ours:{n}" + (f"x{k}" if k > 1 else ""), "card": card_name(), "num_envs": n, "seeds": k,
+            "batch_size": c.batch_size,
             "num_minibatches": c.num_minibatches, "unroll_length": c.unroll_length,
             "num_updates_per_batch": c.num_updates_per_batch, "env_steps_per_training_step": per_step,
             "action_space": a.action_space, "experiment": cfg.id, "build_s": round(t_build, 2),
             "jax": jax.__version__, "devices": trainer.num_devices}
     _emit(a.result_file, {"kind": "start", **base})
-    state = trainer.init(0)
+    state = trainer.init_seeds(range(k))
     times = []
     t_last = [time.perf_counter()]
 
@@ -140,7 +148,7 @@ def child_ours(a) -> None:
         timed = times[a.warmup_steps:]
         rec = {"kind": "step", "i": i, "step_s": round(times[-1], 4)}
         if timed:
-            rec["sps"] = len(timed) * per_step / sum(timed)
+            rec["sps"] = len(timed) * all_seeds / sum(timed)
         _emit(a.result_file, rec)
 
     t_epoch = time.perf_counter()
@@ -149,8 +157,8 @@ def child_ours(a) -> None:
     timed = times[a.warmup_steps:]
     res = {"kind": "done", **base, "warmup_steps": a.warmup_steps, "timed_steps": len(timed),
            "warmup_s": round(sum(times[:a.warmup_steps]), 2), "timed_s": round(sum(timed), 3),
-           "env_steps_per_s": (len(timed) * per_step / sum(timed)) if timed else None,
-           "epoch_wall_s": round(wall, 2), "total_loss": m.get("training/total_loss"), **_mem()}
+           "env_steps_per_s": (len(timed) * all_seeds / sum(timed)) if timed else None,
+           "epoch_wall_s": round(wall, 2), "total_loss": (m if k == 1 else m[0]).get("training/total_loss"), **_mem()}
     _emit(a.result_file, res)
 
 
@@ -261,7 +269,10 @@ def _read(path: Path) -> dict:
 def run_part(part: str, a, timeout: float) -> dict:
     kind, _, rest = part.partition(":")
     n, _, variant = rest.partition(":")
-    n = int(n or 1024)
+    n, _, seeds = n.partition("x")
+    n, seeds = int(n or 1024), int(seeds or 1)
+    if seeds > 1 and kind != "ours":
+        raise SystemExit(f"part {part!r}: batched seeds (NxK) are a part of ours only")
     extra_set = []
     for v in variant.split("+") if variant else []:
         if kind != "ours" or v not in VARIANTS:
@@ -270,7 +281,8 @@ def run_part(part: str, a, timeout: float) -> dict:
         extra_set += VARIANTS[v]
     fd, tmp = tempfile.mkstemp(prefix=f"{NAME}-", suffix=".jsonl")
     os.close(fd)
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, "--envs", str(n), "--result-file", tmp,
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, "--envs", str(n), "--seeds", str(seeds),
+           "--result-file", tmp,
            "--experiment", a.experiment, "--action-space", a.action_space, "--warmup-steps", str(a.warmup_steps),
            "--train-steps", str(a.train_steps), "--playground-steps", str(a.playground_steps),
            "--playground-evals", str(a.playground_evals), "--playground-eval-envs", str(a.playground_eval_envs)]
@@ -336,6 +348,7 @@ def main(argv=None) -> int:
     ap.add_argument("--merge", nargs="+", metavar="JSON", help="merge saved result files of one card (no runs)")
     ap.add_argument("--child", choices=["ours", "playground"], help=argparse.SUPPRESS)
     ap.add_argument("--envs", type=int, default=1024, help=argparse.SUPPRESS)
+    ap.add_argument("--seeds", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--result-file", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.merge:
@@ -406,9 +419,13 @@ def report(results: list[dict], a, meta: dict | None = None) -> int:
         if not k.startswith("ours"):
             continue
         f = k.split(":")
-        n = int(f[1])
+        n, _, seeds = f[1].partition("x")
+        n = int(n)
         sps = v.get("env_steps_per_s")
-        rows.append({"envs": n, "ours variant": f[2] if len(f) > 2 else "paper (float32)", "ours env-steps/s": sps, "playground env-steps/s": pg.get(n, ""),
+        variant = f[2] if len(f) > 2 else "paper (float32)"
+        if seeds:
+            variant += f", {seeds} seeds batched"
+        rows.append({"envs": n, "ours variant": variant, "ours env-steps/s": sps, "playground env-steps/s": pg.get(n, ""),
                      "playground status": pg_status.get(n, ""),
                      "ratio ours/playground": (sps / pg[n]) if (sps and n in pg_done) else "",
                      "peak XLA GiB": v.get("xla_peak_gib", ""), "process GPU MiB": v.get("process_gpu_mib", ""),

@@ -127,11 +127,15 @@ def config_schema(out: Path | None, builtin_only: bool) -> None:
 @click.option("--time-limit", "time_limit", type=float, metavar="SECONDS",
               help="Wall-clock seconds this command may train: each run stops at the last epoch boundary that fits "
                    "(checkpointed, not done); the same command continues it.")
-def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_limit) -> None:
+@click.option("--batch-seeds", "batch_seeds", type=click.IntRange(min=1), default=1, show_default=True, metavar="K",
+              help="Train K seeds at a time in one process, their worlds batched in one env (K x --num-envs worlds): "
+                   "each seed's training and records are the same as its own run's.")
+def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_limit, batch_seeds) -> None:
     """Train brax PPO (vision) on the sim backend; resumes from the last checkpoint."""
     from actionbench.plugins.training.run import train_command
 
-    train_command(id_or_file, action_space, list(seed), out, num_envs, steps, list(overrides), time_limit_s=time_limit)
+    train_command(id_or_file, action_space, list(seed), out, num_envs, steps, list(overrides), time_limit_s=time_limit,
+                  batch_seeds=batch_seeds)
 
 
 @main.command("eval")

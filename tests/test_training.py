@@ -228,6 +228,68 @@ def test_progress_callback_sees_every_step_in_order_and_changes_nothing():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def _leaves_equal(a, b) -> list[int]:
+    """Indices of the leaves where two pytrees differ (shape, dtype or any bit)."""
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    assert len(la) == len(lb)
+    return [i for i, (x, y) in enumerate(zip(la, lb))
+            if np.asarray(x).shape != np.asarray(y).shape or not np.array_equal(np.asarray(x), np.asarray(y))]
+
+
+def test_batched_seeds_train_as_their_own_runs():
+    """``PPOTrainer(num_seeds=2)`` on one env of 2 x num_envs worlds: after two epochs each
+    seed's whole state (params, optimizer, normalizer, keys) is bit for bit the state of
+    its own single-seed run, and so are its evaluations and loss terms; the rollout sums
+    are each seed's (summed in another order: float rounding only)."""
+    from actionbench.plugins.training.ppo import PPOTrainer
+
+    cfg = toy_ppo_cfg()
+    single = PPOTrainer(ToyEnv(cfg.num_envs), ToyEnv(cfg.num_eval_envs), cfg)
+    batched = PPOTrainer(ToyEnv(2 * cfg.num_envs), ToyEnv(cfg.num_eval_envs), cfg, num_seeds=2)
+    with pytest.raises(ValueError, match="expected num_envs \\* 2 seeds"):
+        PPOTrainer(ToyEnv(cfg.num_envs), None, cfg, num_seeds=2)
+    seeds = [3, 7]
+    both = batched.init_seeds(seeds)
+    alone = [single.init(s) for s in seeds]
+    for _ in range(2):
+        both, got = batched.run_epoch(both)
+        for i in range(2):
+            alone[i], want = single.run_epoch(alone[i])
+            for k, v in want.items():
+                if k.startswith("training/") and k.endswith("loss"):
+                    assert got[i][k] == v, k
+                elif k.startswith("train/"):
+                    np.testing.assert_allclose(got[i][k], v, rtol=1e-5, err_msg=k)
+            assert got[i]["training/sps_process"] == 2 * got[i]["training/sps"]
+    evals = batched.evaluate_seeds(both)
+    for i in range(2):
+        assert not _leaves_equal(batched.seed_state(both, i), alone[i]), f"seed {seeds[i]} left its own run"
+        assert evals[i] == {**single.evaluate(alone[i]), "eval/epoch_eval_time": evals[i]["eval/epoch_eval_time"],
+                            "eval/sps": evals[i]["eval/sps"]}
+    assert _leaves_equal(alone[0].core.params, alone[1].core.params)  # two seeds, two different runs
+
+
+def test_resume_groups_start_seeds_together_from_an_epoch_they_all_hold(tmp_path):
+    from actionbench.plugins.training.checkpoints import checkpoint_name
+    from actionbench.plugins.training.run import resume_groups
+
+    held = {0: [3, 4], 1: [3], 2: [], 3: [1, 2], 4: [4, 5]}  # seed -> epochs of its checkpoints
+    dirs = {}
+    for s, epochs in held.items():
+        dirs[s] = tmp_path / f"seed{s}" / "checkpoints"
+        dirs[s].mkdir(parents=True)
+        for e in epochs:
+            (dirs[s] / checkpoint_name(e, 80 * e)).write_bytes(b"")
+        (dirs[s] / ".ckpt_0009.tmp").write_bytes(b"")  # a killed writer's temporary: ignored
+    groups = [[(s, p.name if p else None) for s, p in g] for g in resume_groups(dirs)]
+    assert groups == [
+        [(2, None)],  # fresh
+        [(3, checkpoint_name(2, 160))],
+        [(0, checkpoint_name(3, 240)), (1, checkpoint_name(3, 240))],  # seed 0 one epoch back, with seed 1
+        [(4, checkpoint_name(5, 400))],
+    ]
+
+
 def test_ppo_learns_toy_task():
     from actionbench.plugins.training.ppo import PPOTrainer
 
@@ -848,6 +910,66 @@ def test_time_limit_stops_at_an_epoch_boundary_and_resumes_bit_identical(referen
     b, _ = read_npz(latest_checkpoint(run / "checkpoints"))
     diff = [k for k in a if not np.array_equal(a[k], b[k])]
     assert sorted(a) == sorted(b) and not diff, f"{len(diff)} leaves differ, e.g. {diff[:3]}"
+
+
+@pytest.mark.slow
+def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_path):
+    """``actionbench train --batch-seeds 2`` on the MJX env (seeds 0 and 1, 8 worlds): seed 0
+    ends bit for bit as the reference single-seed run, in seed 0's own randomized worlds;
+    each seed gets its own DONE, policy and manifest. Killed after one epoch with seed 1's
+    newest checkpoint lost (a kill between the seeds' checkpoint writes), the same command
+    resumes both from the epoch they share and again ends as the reference."""
+    from actionbench.core.cli import main
+    from actionbench.plugins.randomizers.model_dr import dr_key, randomized_fields
+    from actionbench.plugins.training.checkpoints import latest_checkpoint, list_checkpoints, read_npz
+    from actionbench.plugins.training.run import get_trainer, resolve_train_config, run_training_seeds
+
+    import json
+
+    from click.testing import CliRunner
+
+    want, _ = read_npz(latest_checkpoint(Path(reference_run["run_dir"]) / "checkpoints"))
+    want_rows = _read_rows(Path(reference_run["run_dir"]) / "metrics.csv")
+
+    def check_seed0(out):
+        run = out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed0"
+        got, _ = read_npz(latest_checkpoint(run / "checkpoints"))
+        diff = [k for k in want if not np.array_equal(want[k], got[k])]
+        assert sorted(got) == sorted(want) and not diff, f"{len(diff)} leaves differ, e.g. {diff[:3]}"
+        for x, y in zip(want_rows, _read_rows(run / "metrics.csv")):
+            for col in ("step", "eval/episode_reward", "eval/episode_success", "training/total_loss"):
+                assert x.get(col) == y.get(col), col
+
+    out = tmp_path / "batched"
+    res = CliRunner().invoke(main, _cli_args(out) + ["--seed", "1", "--batch-seeds", "2"])
+    assert res.exit_code == 0, res.output
+    assert "seed0:" in res.output and "seed1:" in res.output
+    check_seed0(out)
+    cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    trainer = get_trainer(cfg, ACTION_SPACE, [0, 1])
+    env = trainer.env.unwrapped
+    assert trainer.num_seeds == 2 and env.num_worlds == 2 * NUM_ENVS
+    for i, s in enumerate((0, 1)):  # each block of worlds is that seed's own draw
+        own = randomized_fields(env._mj, env._base_mx, env.spec.randomizers, dr_key(s), NUM_ENVS)
+        for k, v in own.items():
+            np.testing.assert_array_equal(np.asarray(env.model_fields[k])[i * NUM_ENVS:(i + 1) * NUM_ENVS], np.asarray(v))
+        run = out / "fig-pick-sim" / "train" / ACTION_SPACE / f"seed{s}"
+        man = json.loads((run / "manifest.json").read_text())
+        assert (run / "DONE").is_file() and (run / "policy.npz").is_file()
+        assert man["seed_batch"] == [0, 1] and man["seed"] == s and man["status"] == "done"
+    a, _ = read_npz(latest_checkpoint(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed1" / "checkpoints"))
+    assert any(not np.array_equal(a[k], want[k]) for k in want)
+
+    out = tmp_path / "killed"
+    first = run_training_seeds(cfg, ACTION_SPACE, [0, 1], out, progress=False, stop_after_epochs=1)
+    assert [r["epoch"] for r in first] == [1, 1] and not any(r["done"] for r in first)
+    lost = latest_checkpoint(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed1" / "checkpoints")
+    lost.unlink()
+    again = run_training_seeds(cfg, ACTION_SPACE, [0, 1], out, progress=False)
+    assert [r["resumed_from"][:9] for r in again] == ["ckpt_0000"] * 2 and all(r["done"] for r in again)
+    assert again[0]["seed_batch"] == [0, 1]
+    check_seed0(out)
+    assert len(list_checkpoints(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed0" / "checkpoints")) == 2
 
 
 def test_train_config_overrides():

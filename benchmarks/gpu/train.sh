@@ -6,6 +6,8 @@
 # returns at most 8 files of at most 16 MiB.
 #   EXP=fig-pick-sim SPACES="joint_velocity joint_position_increment" STEPS=5000000 BUDGET_S=540 bash benchmarks/gpu/train.sh
 # SEEDS="1 2 3" trains those seeds (each space of one seed, then the next seed; default: SEED, 0).
+# BATCH_SEEDS=K trains SEEDS K at a time in one process instead (`actionbench train --batch-seeds K`:
+# each space once for all the seeds, their worlds batched in one env; the same runs and records).
 # CPU check: ABENV=/dev/null OUT=/tmp/o EXTRA_ARGS="--set ppo.num_envs=4 ..." (see docs/gpu-runbook.md).
 set -uo pipefail
 source "${ABENV:-/tmp/abenv}"
@@ -18,20 +20,25 @@ RES=${RES:-/tmp/results}; TAG=${TAG:-$EXP}
 if [ -n "${RESUME:-}" ] && [ -d "$RESUME" ]; then
   mkdir -p "$RES" && cp -rn "$RESUME"/. "$RES"/ && echo "resume from $RESUME: $(find "$RES" -name 'ckpt_*.npz' | wc -l) checkpoint(s)"
 fi
+BATCH_SEEDS=${BATCH_SEEDS:-1}
+if [ "$BATCH_SEEDS" -gt 1 ]; then SEED_GROUPS=("$SEEDS"); else read -r -a SEED_GROUPS <<< "$SEEDS"; fi
 start=$(date +%s)
-for SEED in $SEEDS; do
+for G in "${SEED_GROUPS[@]}"; do
 for a in $SPACES; do
   left=$(( BUDGET_S - ($(date +%s) - start) ))
-  [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a seed $SEED"; continue; }
-  echo "=== $EXP $a seed $SEED: $STEPS steps, ${left}s left"
+  [ $left -lt 60 ] && { echo "budget left ${left}s: skipping $a seed(s) $G"; continue; }
+  echo "=== $EXP $a seed(s) $G: $STEPS steps, ${left}s left"
+  seed_args=""; for s in $G; do seed_args="$seed_args --seed $s"; done
   # --time-limit stops at the last epoch boundary that fits (checkpointed, nothing of a cut
   # epoch lost); `timeout` stays as the hard guard a few seconds later
-  timeout $left actionbench train $EXP --action-space $a --seed $SEED --steps $STEPS --out $RES \
+  timeout $left actionbench train $EXP --action-space $a $seed_args --batch-seeds $BATCH_SEEDS --steps $STEPS --out $RES \
     --time-limit $(( left > 30 ? left - 10 : left )) ${EXTRA_ARGS:-} 2>&1 \
     | grep -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
-  run=$RES/$EXP/train/$a/seed$SEED
-  export_run "$run"
-  tail -n 3 $run/metrics.csv 2>/dev/null | cut -c1-200
+  for s in $G; do
+    run=$RES/$EXP/train/$a/seed$s
+    export_run "$run"
+    tail -n 3 $run/metrics.csv 2>/dev/null | cut -c1-200
+  done
 done
 done
 pack_results "$RES" "$TAG"

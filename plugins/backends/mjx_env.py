@@ -51,7 +51,7 @@ class MJXEnv:
 
     def __init__(self, spec: EnvSpec, num_worlds: int, *, render: bool = True, impl: str = "warp",
                  naconmax_per_world: int = 24, njmax: int = 128, gripper_delay: bool | None = None,
-                 dr_key=None):
+                 dr_key=None, dr_keys=None):
         from mujoco import mjx
 
         from actionbench.plugins.randomizers.model_dr import needs_shadows, dr_key as seed_dr_key
@@ -63,9 +63,10 @@ class MJXEnv:
         m = spec.mj_model
         self._mj = m
         self._base_mx = _quiet_solver_limits(mjx.put_model(m, impl=impl))
-        # Model-level DR: per-world fields from the run's key (dr_key; default: seed 0's stream),
-        # vmapped with in_axes=(self.mx_axes, 0). No model randomizer: mx unchanged, axes all None.
-        self.set_dr_key(seed_dr_key(0) if dr_key is None else dr_key)
+        # Model-level DR: per-world fields from the run's key (dr_key; default: seed 0's stream;
+        # dr_keys: batched seeds' keys, one block of worlds each), vmapped with
+        # in_axes=(self.mx_axes, 0). No model randomizer: mx unchanged, axes all None.
+        self.set_dr_keys(dr_keys if dr_keys is not None else [seed_dr_key(0) if dr_key is None else dr_key])
         self._naconmax = naconmax_per_world * self.num_worlds
         self._njmax = njmax
         self.size = spec.cfg.robot.image_size
@@ -107,9 +108,21 @@ class MJXEnv:
         this env's render context and every compiled step, and its programs are the same
         HLO (persistent-cache hits across processes). ``self.mx`` keeps the batched model
         of the current draw for code that reads it directly."""
+        self.set_dr_keys([dr_key])
+
+    def set_dr_keys(self, dr_keys) -> None:
+        """:meth:`set_dr_key` for batched seeds: the worlds in ``len(dr_keys)`` equal
+        blocks, block ``i`` drawn from ``dr_keys[i]`` exactly as an env of that block's
+        size draws its worlds from that key (each seed trains in its own run's worlds)."""
         from actionbench.plugins.randomizers.model_dr import model_axes, randomized_fields
 
-        self.model_fields = randomized_fields(self._mj, self._base_mx, self.spec.randomizers, dr_key, self.num_worlds)
+        dr_keys = list(dr_keys)
+        if not dr_keys or self.num_worlds % len(dr_keys):
+            raise ValueError(f"{self.num_worlds} worlds do not split into {len(dr_keys)} equal blocks of randomized worlds")
+        n = self.num_worlds // len(dr_keys)
+        blocks = [randomized_fields(self._mj, self._base_mx, self.spec.randomizers, k, n) for k in dr_keys]
+        self.model_fields = blocks[0] if len(blocks) == 1 else {
+            name: jnp.concatenate([b[name] for b in blocks]) for name in blocks[0]}
         self.mx = self._model(self.model_fields)
         self.mx_axes = model_axes(self._base_mx, self.model_fields)
 

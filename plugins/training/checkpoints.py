@@ -115,6 +115,14 @@ def list_checkpoints(ckpt_dir: str | Path) -> list[Path]:
     return [p for _, _, p in sorted(found)]
 
 
+def checkpoint_epoch(path: str | Path) -> int:
+    """The epoch a checkpoint file holds, from its name (``ckpt_<epoch>_<env_steps>.npz``)."""
+    m = _CKPT_RE.match(Path(path).name)
+    if not m:
+        raise ValueError(f"{path}: not a checkpoint file name (ckpt_<epoch>_<env_steps>.npz)")
+    return int(m.group(1))
+
+
 def latest_checkpoint(ckpt_dir: str | Path) -> Optional[Path]:
     ckpts = list_checkpoints(ckpt_dir)
     return ckpts[-1] if ckpts else None

@@ -140,7 +140,14 @@ def shift_pixels_gather(obs, key):
     return out
 
 
-def unroll_keeping_last_next_obs(env, env_state, policy, key, unroll_length, extra_fields=()):
+def split_seed_keys(keys):
+    """``jax.random.split(key)`` of each seed's key, for a stack of keys ``(S, 2)``:
+    ``(first, second)``, each ``(S, 2)``, seed ``i``'s pair the one its own run would draw."""
+    ks = jax.vmap(jax.random.split)(keys)
+    return ks[:, 0], ks[:, 1]
+
+
+def unroll_keeping_last_next_obs(env, env_state, policy, key, unroll_length, extra_fields=(), split=jax.random.split):
     """brax's ``acting.generate_unroll`` (the same keys, actions and transitions), except
     that ``next_observation`` is stored for the unroll's last step only, as a time axis of
     length 1: ``next_observation[t]`` is ``observation[t + 1]`` up to the last step, and the
@@ -149,11 +156,12 @@ def unroll_keeping_last_next_obs(env, env_state, policy, key, unroll_length, ext
     and shuffled and shifted by every SGD pass. The training result is the same: the pixel
     shift is one offset per sequence, drawn from the same key, so the kept step is shifted
     as it was in the full sequence (``tests/test_training.py`` checks this unroll against
-    brax's, and the trainer against brax's ``ppo.train``)."""
+    brax's, and the trainer against brax's ``ppo.train``). ``split``: how the key is split
+    per step (:func:`split_seed_keys` for a stack of batched seeds' keys)."""
 
     def f(carry, unused_t):
         state, current_key = carry
-        current_key, next_key = jax.random.split(current_key)
+        current_key, next_key = split(current_key)
         nstate, tr = acting.actor_step(env, state, policy, current_key, extra_fields=extra_fields)
         return (nstate, next_key), tr._replace(next_observation=())
 
@@ -308,9 +316,19 @@ class PPOTrainer:
     ``env``: training env with ``num_envs / num_devices`` worlds; ``eval_env``: the
     evaluation env with ``num_eval_envs`` worlds (None: no evaluation). Both follow
     brax's ``Env`` protocol on batched arrays.
+
+    ``num_seeds > 1`` trains that many seeds in one process (batched seeds): ``env`` then
+    holds ``num_seeds * num_envs`` worlds, seed ``i``'s the ``i``-th block of ``num_envs``,
+    and every step all the worlds step together, which is where the time goes to at 1024
+    worlds. The state is the seeds' :class:`TrainState` stacked on a leading axis; each
+    seed's policy acts on its own block and each seed learns from its own transitions with
+    ``lax.map`` (one seed after another inside the compiled step, each through the very
+    program a single seed runs), so every seed follows the run it would have alone:
+    the same keys, worlds, transitions and updates (``tests/test_training.py`` checks the
+    parameters against single-seed runs). One device only.
     """
 
-    def __init__(self, env, eval_env, ppo_cfg, *, num_devices: Optional[int] = None):
+    def __init__(self, env, eval_env, ppo_cfg, *, num_devices: Optional[int] = None, num_seeds: int = 1):
         ensure_brax_compat()
         c = ppo_cfg
         self.cfg = c
@@ -321,10 +339,16 @@ class PPOTrainer:
             raise ValueError(f"num_envs {c.num_envs} must divide over {self.num_devices} devices")
         if (c.batch_size * c.num_minibatches) % c.num_envs:
             raise ValueError("batch_size * num_minibatches must be a multiple of num_envs")
+        self.num_seeds = int(num_seeds)
+        if self.num_seeds < 1:
+            raise ValueError(f"num_seeds={num_seeds}: must be at least 1")
+        if self.num_seeds > 1 and self.num_devices > 1:
+            raise ValueError(f"batched seeds (num_seeds={self.num_seeds}) run on one device, not ppo.num_devices={self.num_devices}")
         self.envs_per_device = c.num_envs // self.num_devices
         nw = getattr(env, "num_worlds", None)
-        if nw is not None and nw != self.envs_per_device:
-            raise ValueError(f"training env has {nw} worlds, expected num_envs / num_devices = {self.envs_per_device}")
+        if nw is not None and nw != self.envs_per_device * self.num_seeds:
+            want = "num_envs / num_devices" if self.num_seeds == 1 else f"num_envs * {self.num_seeds} seeds"
+            raise ValueError(f"training env has {nw} worlds, expected {want} = {self.envs_per_device * self.num_seeds}")
         if eval_env is not None:
             nw = getattr(eval_env, "num_worlds", None)
             if nw is not None and nw != c.num_eval_envs:
@@ -368,7 +392,8 @@ class PPOTrainer:
             self._train_step = jax.pmap(self._training_step, axis_name=AXIS, donate_argnums=(1,))
             self._reset = jax.pmap(self._env_reset, axis_name=AXIS, in_axes=(0, None))
         else:
-            self._train_step = jax.jit(self._training_step, donate_argnums=(1,))
+            step = self._training_step if self.num_seeds == 1 else self._training_step_seeds
+            self._train_step = jax.jit(step, donate_argnums=(1,))
             self._reset = jax.jit(self._env_reset)
         self._eval = jax.jit(self._eval_unroll) if eval_env is not None else None
 
@@ -394,6 +419,24 @@ class PPOTrainer:
         key_envs = jnp.reshape(key_envs, (self.num_devices, -1) + key_envs.shape[1:])
         state = TrainState(core=core, local_key=local_key, key_envs=key_envs, eval_key=eval_key, epoch=jnp.int32(0))
         return strip_weak_type(state)
+
+    # -- batched seeds: a stack of single-seed states ------------------------------------
+    def stack_states(self, states):
+        """The trainer's state from one :class:`TrainState` per seed (``num_seeds`` of
+        them; with one seed, that seed's state as it is)."""
+        states = list(states)
+        if len(states) != self.num_seeds:
+            raise ValueError(f"{len(states)} states for a trainer of {self.num_seeds} seeds")
+        if self.num_seeds == 1:
+            return states[0]
+        return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
+
+    def seed_state(self, state, i: int) -> TrainState:
+        """Seed ``i``'s :class:`TrainState` (what its checkpoint holds)."""
+        return state if self.num_seeds == 1 else jax.tree_util.tree_map(lambda x: x[i], state)
+
+    def init_seeds(self, seeds) -> TrainState:
+        return self.stack_states([self.init(s) for s in seeds])
 
     # -- one training step (brax's training_step) ------------------------------------
     def _minibatch_step(self, carry, data, normalizer_params):
@@ -439,32 +482,76 @@ class PPOTrainer:
         new_core, loss_metrics = self._learn(core, data, key_sgd)
         return new_core, env_state, new_key, {"loss": loss_metrics, "rollout": rollout}
 
+    def _training_step_seeds(self, core: TrainingState, env_state, key):
+        """:meth:`_training_step` of ``num_seeds`` stacked seeds (``core`` and ``key`` with a
+        leading seed axis) on their shared env: each seed's keys split as its own step's."""
+        ks = jax.vmap(lambda k: jax.random.split(k, 3))(key)
+        key_sgd, key_generate_unroll, new_key = ks[:, 0], ks[:, 1], ks[:, 2]
+        env_state, data, rollout = self._rollout(core, env_state, key_generate_unroll)
+        new_core, loss_metrics = jax.lax.map(lambda a: self._learn(*a), (core, data, key_sgd))
+        return new_core, env_state, new_key, {"loss": loss_metrics, "rollout": rollout}
+
+    def _seed_policy(self, core: TrainingState):
+        """The acting policy of stacked seeds on their shared env: seed ``i``'s policy
+        (its params, its key) on the ``i``-th block of ``num_envs`` worlds."""
+        s, n = self.num_seeds, self.envs_per_device
+
+        def policy(obs, keys):
+            blocks = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (s, n) + x.shape[1:]), obs)
+
+            def one(a):
+                c, o, k = a
+                return self.make_policy((c.normalizer_params, c.params.policy, c.params.value))(o, k)
+
+            out = jax.lax.map(one, (core, blocks, keys))
+            return jax.tree_util.tree_map(lambda x: jnp.reshape(x, (s * n,) + x.shape[2:]), out)
+
+        return policy
+
     def _rollout(self, core: TrainingState, env_state, key):
         """The acting half of a training step: ``unrolls_per_step`` unrolls of every env
         with the current policy; returns the env state, the transitions (leading dims
         ``batch_size * num_minibatches [/ devices], unroll_length``) and rollout sums."""
         c = self.cfg
-        policy = self.make_policy((core.normalizer_params, core.params.policy, core.params.value))
+        seeds = self.num_seeds
+        if seeds == 1:
+            policy, split = self.make_policy((core.normalizer_params, core.params.policy, core.params.value)), jax.random.split
+        else:  # key: (seeds, 2), each seed's key stream split as in its own run
+            policy, split = self._seed_policy(core), split_seed_keys
 
         def f(carry, unused_t):
             current_state, current_key = carry
-            current_key, next_key = jax.random.split(current_key)
+            current_key, next_key = split(current_key)
             next_state, data = unroll_keeping_last_next_obs(
                 self.env, current_state, policy, current_key, c.unroll_length,
-                extra_fields=("truncation", STEP_METRICS),
+                extra_fields=("truncation", STEP_METRICS), split=split,
             )
             return (next_state, next_key), data
 
         (env_state, _), data = jax.lax.scan(f, (env_state, key), (), length=self.unrolls_per_step)
-        data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
-        data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
+        if seeds == 1:
+            data = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 1, 2), data)
+            data = jax.tree_util.tree_map(lambda x: jnp.reshape(x, (-1,) + x.shape[2:]), data)
+            total = jnp.sum
+        else:  # (unrolls, T, seeds * envs, ...) -> (seeds, unrolls * envs, T, ...): each seed's own layout
+            n = self.envs_per_device
+
+            def per_seed(x):
+                x = jnp.reshape(x, x.shape[:2] + (seeds, n) + x.shape[3:])
+                x = jnp.swapaxes(jnp.moveaxis(x, 2, 0), 2, 3)
+                return jnp.reshape(x, (seeds, -1) + x.shape[3:])
+
+            data = jax.tree_util.tree_map(per_seed, data)
+
+            def total(x):  # each seed's sum (in another order than its own run sums: the last float digit may differ)
+                return jnp.sum(jnp.reshape(x, (seeds, -1)), axis=1)
 
         step_metrics = data.extras["state_extras"][STEP_METRICS]
         rollout = {
-            "reward_sum": jnp.sum(data.reward),
-            "done_sum": jnp.sum(1.0 - data.discount),
-            "transitions": jnp.asarray(data.reward.size, jnp.float32),
-            **{f"{k}_sum": jnp.sum(v) for k, v in step_metrics.items()},
+            "reward_sum": total(data.reward),
+            "done_sum": total(1.0 - data.discount),
+            "transitions": jnp.full((seeds,) if seeds > 1 else (), data.reward.size // seeds, jnp.float32),
+            **{f"{k}_sum": total(v) for k, v in step_metrics.items()},
         }
         if self.axis is not None:
             rollout = jax.lax.psum(rollout, axis_name=self.axis)
@@ -521,7 +608,17 @@ class PPOTrainer:
         # (CPU ignores donation, so only a GPU would show it).
         fields = self._model_fields(self.env)
         fields = None if fields is None else jax.tree_util.tree_map(jnp.copy, fields)
+        if self.num_seeds > 1:  # (seeds, 1, envs, 2): seed i's keys reset its block of worlds
+            return self._reset(jnp.reshape(key_envs, (-1,) + key_envs.shape[3:]), fields)
         return self._reset(key_envs if self.num_devices > 1 else key_envs[0], fields)
+
+    def _next_epoch_keys(self, state: TrainState):
+        """(epoch's training-step key, next local_key, next epoch's env-reset keys) of one
+        seed's state: brax's per-epoch splits."""
+        epoch_key, local_key = jax.random.split(state.local_key)
+        keys = jax.random.split(epoch_key, self.num_devices)
+        key_envs = jax.vmap(lambda x, s: jax.random.split(x[0], s), in_axes=(0, None))(state.key_envs, state.key_envs.shape[1])
+        return keys, local_key, key_envs
 
     def run_epoch(self, state: TrainState, on_step: Optional[Callable[[int, float], None]] = None):
         """One training epoch (``steps_per_epoch`` training steps) from an env reset.
@@ -533,9 +630,12 @@ class PPOTrainer:
         multi = self.num_devices > 1
         t0 = time.perf_counter()
         env_state = self.reset_envs(state.key_envs)
-        epoch_key, local_key = jax.random.split(state.local_key)
-        keys = jax.random.split(epoch_key, self.num_devices)
-        key = keys if multi else keys[0]
+        if self.num_seeds > 1:
+            keys, local_key, key_envs = jax.vmap(self._next_epoch_keys)(state)
+            key = keys[:, 0]
+        else:
+            keys, local_key, key_envs = self._next_epoch_keys(state)
+            key = keys if multi else keys[0]
         core = pmap.bcast_local_devices(state.core, self.num_devices) if multi else state.core
         if on_step is not None:
             jax.block_until_ready(env_state.reward)
@@ -560,13 +660,18 @@ class PPOTrainer:
         if multi:
             pmap.assert_is_replicated(core, "PPO state diverged across devices")
             core = jax.tree_util.tree_map(lambda x: x.addressable_shards[0].data.squeeze(0), core)
-        key_envs = jax.vmap(lambda x, s: jax.random.split(x[0], s), in_axes=(0, None))(state.key_envs, state.key_envs.shape[1])
         new_state = strip_weak_type(TrainState(core=core, local_key=local_key, key_envs=key_envs, eval_key=state.eval_key,
                                                epoch=state.epoch + 1))
-        metrics = self._epoch_metrics(out, dt, t_reset)
-        return new_state, metrics
+        if self.num_seeds == 1:
+            return new_state, self._epoch_metrics(out, dt, t_reset)
+        host = jax.device_get(out)
+        pick = [jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], host) for i in range(self.num_seeds)]
+        return new_state, [self._epoch_metrics(p, dt, t_reset) for p in pick]
 
     def _epoch_metrics(self, out, dt, t_reset):
+        """An epoch's metrics of one seed (``out``: its training steps' outputs). With
+        batched seeds, ``training/sps`` is each seed's own rate and
+        ``training/sps_process`` all of them together."""
         host = jax.device_get(out)
         loss = {k: float(np.mean([np.mean(h["loss"][k]) for h in host])) for k in host[0]["loss"]}
         roll = {k: float(np.sum([np.asarray(h["rollout"][k]).reshape(-1)[0] for h in host])) for k in host[0]["rollout"]}
@@ -581,6 +686,8 @@ class PPOTrainer:
             "train/reward_per_step": roll.pop("reward_sum") / n,
             "train/episodes": done,
         }
+        if self.num_seeds > 1:
+            m["training/sps_process"] = self.num_seeds * m["training/sps"]
         succ = roll.get("success_sum")
         if succ is not None:
             m["train/episode_success"] = succ / max(done, 1.0)
@@ -617,18 +724,26 @@ class PPOTrainer:
         (_, acc, _), _ = jax.lax.scan(body, (state, acc0, k_act), (), length=self.cfg.eval_episode_steps)
         return acc
 
-    def evaluate(self, state: TrainState, index: Optional[int] = None) -> dict:
+    def evaluate(self, state: TrainState, index: Optional[int] = None, model_fields=None) -> dict:
         """Deterministic evaluation on held-out keys: ``fold_in(eval_key, index)``
-        (``index`` defaults to the number of completed epochs)."""
+        (``index`` defaults to the number of completed epochs) of one seed's state, in
+        the eval env's worlds or in ``model_fields`` (another seed's held-out worlds)."""
         if self._eval is None:
             return {}
         idx = int(state.epoch) if index is None else int(index)
         key = jax.random.fold_in(state.eval_key, idx)
+        fields = self._model_fields(self.eval_env) if model_fields is None else model_fields
         t = time.perf_counter()
-        acc = jax.device_get(self._eval(state.core.normalizer_params, state.core.params.policy, key,
-                                        self._model_fields(self.eval_env)))
+        acc = jax.device_get(self._eval(state.core.normalizer_params, state.core.params.policy, key, fields))
         dt = time.perf_counter() - t
         return summarize_eval(acc, dt, self.cfg.num_eval_envs * self.cfg.eval_episode_steps)
+
+    def evaluate_seeds(self, state, eval_fields=None) -> list[dict]:
+        """:meth:`evaluate` of each seed of a (stacked) state, one after another with the
+        same compiled evaluation; ``eval_fields[i]``: seed ``i``'s held-out worlds (None:
+        the eval env's)."""
+        fields = list(eval_fields) if eval_fields is not None else [None] * self.num_seeds
+        return [self.evaluate(self.seed_state(state, i), model_fields=fields[i]) for i in range(self.num_seeds)]
 
     # -- parameters -------------------------------------------------------------------
     def inference_params(self, state: TrainState):

@@ -26,7 +26,9 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
+
+import numpy as np
 
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ConfigError
@@ -85,16 +87,17 @@ def training_hash(cfg, action_space: str) -> str:
 EVAL_DR_OFFSET = 1_000_003
 
 
-def _trainer_key(cfg, action_space: str) -> tuple:
+def _trainer_key(cfg, action_space: str, num_seeds: int = 1) -> tuple:
     from actionbench.core.config import result_neutral
 
     # the result-neutral fields (ppo.pixel_shift) are outside the hash but still build other functions
-    return (training_hash(cfg, action_space), action_space, result_neutral(cfg))
+    return (training_hash(cfg, action_space), action_space, result_neutral(cfg), int(num_seeds))
 
 
-def get_trainer(cfg, action_space: str, seed: int = 0):
+def get_trainer(cfg, action_space: str, seed: int | Sequence[int] = 0):
     """The compiled trainer for (config, action space), built once per process, with
-    the worlds of ``seed``.
+    the worlds of ``seed`` (or of each seed of a list: batched seeds, their worlds side
+    by side in one env, ``PPOTrainer(num_seeds=...)``).
 
     Seeds are runtime inputs: the PPO state's keys, and with model-level randomizers the
     randomized worlds, drawn from ``dr_key(seed)`` for training and held-out ones from
@@ -102,11 +105,17 @@ def get_trainer(cfg, action_space: str, seed: int = 0):
     every seed). The worlds' fields are arguments of the compiled functions, not
     constants in them (``MJXEnv.set_dr_key``), so every seed of a config reuses the same
     envs (and render contexts) and compiled functions, and a new process finds them in
-    the persistent compilation cache."""
-    from actionbench.plugins.randomizers.model_dr import dr_key
+    the persistent compilation cache. With batched seeds, ``trainer.eval_fields`` holds
+    each seed's held-out worlds for :meth:`PPOTrainer.evaluate_seeds`."""
+    from actionbench.plugins.randomizers.model_dr import dr_key, randomized_fields
 
-    key = _trainer_key(cfg, action_space)
+    seeds = tuple(int(s) for s in ([seed] if isinstance(seed, (int, np.integer)) else seed))
+    if not seeds:
+        raise ValueError("get_trainer: no seed given")
+    key = _trainer_key(cfg, action_space, len(seeds))
     trainer = _TRAINERS.pop(key, None)
+    eval_keys = [dr_key(s + EVAL_DR_OFFSET) for s in seeds]
+    changed = trainer is None or trainer.dr_seeds != seeds
     if trainer is None:
         from actionbench.plugins.backends.env_spec import make_env_spec
         from actionbench.plugins.backends.mjx_env import MJXEnv
@@ -117,15 +126,18 @@ def get_trainer(cfg, action_space: str, seed: int = 0):
             _TRAINERS.pop(next(iter(_TRAINERS)))
         c = cfg.ppo
         spec = make_env_spec(cfg, action_space)
-        env = MJXEnv(spec, c.num_envs // c.num_devices, dr_key=dr_key(seed))
-        eval_env = MJXEnv(spec, c.num_eval_envs, dr_key=dr_key(seed + EVAL_DR_OFFSET))
-        trainer = PPOTrainer(env, eval_env, c)
+        env = MJXEnv(spec, c.num_envs // c.num_devices * len(seeds), dr_keys=[dr_key(s) for s in seeds])
+        eval_env = MJXEnv(spec, c.num_eval_envs, dr_key=eval_keys[0])
+        trainer = PPOTrainer(env, eval_env, c, num_seeds=len(seeds))
         trainer.spec = spec
-        trainer.dr_seed = seed
-    elif trainer.dr_seed != seed:
-        trainer.env.unwrapped.set_dr_key(dr_key(seed))
-        trainer.eval_env.set_dr_key(dr_key(seed + EVAL_DR_OFFSET))
-        trainer.dr_seed = seed
+    elif trainer.dr_seeds != seeds:
+        trainer.env.unwrapped.set_dr_keys([dr_key(s) for s in seeds])
+        trainer.eval_env.set_dr_key(eval_keys[0])
+    if changed:
+        e = trainer.eval_env  # a single seed evaluates in the eval env's own draw
+        trainer.eval_fields = None if len(seeds) == 1 else [
+            randomized_fields(e._mj, e._base_mx, e.spec.randomizers, k, e.num_worlds) for k in eval_keys]
+        trainer.dr_seeds = seeds
     _TRAINERS[key] = trainer  # most recent last
     return trainer
 
@@ -180,146 +192,243 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
     duration to go by is ``epoch_estimate_s`` (``train_command`` passes the previous
     run's); without one the first epoch always runs.
     """
-    from .checkpoints import (CKPT_DIR, POLICY_FILE, clean_temporaries, export_policy, latest_checkpoint, load_train_state,
-                              read_meta, save_train_state)
+    return run_training_seeds(cfg, action_space, [seed], out_root, progress=progress, cfg_path=cfg_path,
+                              stop_after_epochs=stop_after_epochs, deadline=deadline, epoch_estimate_s=epoch_estimate_s)[0]
 
-    run_dir = train_dir(Path(out_root), cfg.id, action_space, seed)
-    if is_done(run_dir):
-        return {"run_dir": str(run_dir), "skipped": True, "done": True,
-                "policy": str(run_dir / POLICY_FILE), **_summary_from_disk(run_dir)}
+
+def run_training_seeds(cfg, action_space: str, seeds: Sequence[int], out_root, *, progress: bool = True, cfg_path=None,
+                       stop_after_epochs: Optional[int] = None, deadline: Optional[float] = None,
+                       epoch_estimate_s: Optional[float] = None) -> list[dict]:
+    """:func:`run_training` of several seeds of one (experiment, action space) together:
+    batched seeds, their worlds in one env (``PPOTrainer(num_seeds=...)``), each seed's
+    results folder, checkpoints and records the same as its own run's (so a run started
+    batched resumes alone and the other way round). Seeds already DONE are skipped;
+    seeds that resume do so together from the newest epoch they all have a checkpoint of
+    (a batched run killed between its seeds' checkpoint writes loses at most that epoch
+    for the seeds written first); seeds with no checkpoint of it train as a group of
+    their own. Returns one summary per seed, in ``seeds``' order."""
     from actionbench.plugins.backends.env_spec import find_action_space_params
 
+    from .checkpoints import CKPT_DIR, POLICY_FILE, latest_checkpoint, read_meta
+
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds) or not seeds:
+        raise ConfigError(f"seeds {seeds}: give each seed once")
+    out_root = Path(out_root)
+    summaries: dict[int, dict] = {}
+    ckpt_dirs: dict[int, Path] = {}
+    for s in seeds:
+        run_dir = train_dir(out_root, cfg.id, action_space, s)
+        if is_done(run_dir):
+            summaries[s] = {"run_dir": str(run_dir), "seed": s, "skipped": True, "done": True,
+                            "policy": str(run_dir / POLICY_FILE), **_summary_from_disk(run_dir)}
+        else:
+            ckpt_dirs[s] = run_dir / CKPT_DIR
+    if not ckpt_dirs:
+        return [summaries[s] for s in seeds]
     find_action_space_params(cfg, action_space)  # ConfigError for an unknown action space
-    chash = config_hash(cfg)
     thash = training_hash(cfg, action_space)
-    ckpt_dir = run_dir / CKPT_DIR
-    last = latest_checkpoint(ckpt_dir)
-    if last is not None:  # refuse a foreign checkpoint before building anything
-        meta = read_meta(last)
-        if meta.get("training_hash") != thash or meta.get("seed") != seed or meta.get("action_space") != action_space:
-            raise ConfigError(
-                f"{run_dir}: its checkpoint {last.name} was trained with other settings (training hash "
-                f"{meta.get('training_hash')}, action space {meta.get('action_space')}, seed {meta.get('seed')}) than this "
-                f"run (training hash {thash}): use another --out or remove the folder to start over"
-            )
-    t_start = time.perf_counter()
-    trainer = get_trainer(cfg, action_space, seed)
-    t_build = time.perf_counter() - t_start
-    run_dir.mkdir(parents=True, exist_ok=True)
-    clean_temporaries(ckpt_dir)
-    clean_temporaries(run_dir)
+    groups = resume_groups(ckpt_dirs)
+    for s, start in (pair for g in groups for pair in g):  # refuse a foreign checkpoint before building anything
+        for ckpt in {latest_checkpoint(ckpt_dirs[s]), start} - {None}:
+            meta = read_meta(ckpt)
+            if meta.get("training_hash") != thash or meta.get("seed") != s or meta.get("action_space") != action_space:
+                raise ConfigError(
+                    f"{ckpt_dirs[s].parent}: its checkpoint {ckpt.name} was trained with other settings (training hash "
+                    f"{meta.get('training_hash')}, action space {meta.get('action_space')}, seed {meta.get('seed')}) than "
+                    f"this run (training hash {thash}): use another --out or remove the folder to start over"
+                )
+    estimate = epoch_estimate_s
+    for group in groups:
+        for r in _train_group(cfg, action_space, group, out_root, progress=progress, cfg_path=cfg_path,
+                              stop_after_epochs=stop_after_epochs, deadline=deadline, epoch_estimate_s=estimate):
+            summaries[r["seed"]] = r
+            estimate = r.get("last_epoch_s") or estimate
+    return [summaries[s] for s in seeds]
 
-    state = trainer.init(seed)
-    rows: list[dict] = []
-    wall_prev = 0.0
-    resumed_from = None
-    if last is not None:
-        state, meta = load_train_state(last, state)
-        rows = list(meta.get("rows", []))
-        wall_prev = float(meta.get("wall_s", 0.0))
-        resumed_from = last.name
 
-    c = cfg.ppo
-    base_meta = {
-        "experiment": cfg.id, "config_hash": chash, "training_hash": thash, "task": cfg.task.kind, "action_space": action_space,
-        "seed": int(seed), "network": trainer.netcfg,
-    }
-    card = card_name()
-    run_info = {
-        "action_space": action_space, "seed": int(seed), "seeds": [int(seed)], "card": card,
-        "num_devices": trainer.num_devices, "num_envs": c.num_envs, "num_eval_envs": c.num_eval_envs,
-        "env_steps_per_training_step": trainer.env_step_per_training_step,
-        "training_steps_per_epoch": trainer.steps_per_epoch, "epochs": trainer.num_epochs,
-        "total_env_steps": trainer.total_env_steps, "resumed_from": resumed_from, "training_hash": thash,
-        "network": trainer.netcfg,
-    }
-    atomic_write_json(run_dir / "manifest.json", manifest(cfg, cfg_path, **run_info, status="running"))
-    atomic_write_text(run_dir / "metrics.csv", metrics_csv(rows))
+def resume_groups(ckpt_dirs: dict[int, Path]) -> list[list[tuple[int, Optional[Path]]]]:
+    """Seeds that can train together, each with the checkpoint it starts from (None:
+    fresh): the seeds at the lowest newest epoch, with every other seed that still holds
+    a checkpoint of that epoch, then the same for the seeds left."""
+    from .checkpoints import checkpoint_epoch, list_checkpoints
 
-    from tensorboardX import SummaryWriter
+    held = {s: {checkpoint_epoch(p): p for p in list_checkpoints(d)} for s, d in ckpt_dirs.items()}
+    left = list(ckpt_dirs)
+    groups = []
+    while left:
+        common = min(max(held[s], default=-1) for s in left)
+        group = [(s, held[s].get(common)) for s in left if (common in held[s]) or (common == -1 and not held[s])]
+        taken = {s for s, _ in group}
+        left = [s for s in left if s not in taken]
+        groups.append(group)
+    return groups
 
-    writer = SummaryWriter(logdir=str(run_dir), purge_step=(int(rows[-1]["step"]) + 1) if rows else None, flush_secs=30)
-    t_session = time.perf_counter()
 
-    def wall() -> float:
-        return wall_prev + (time.perf_counter() - t_session)
+class _RunRecord:
+    """One seed's results folder while it trains: metric rows (``metrics.csv``, TensorBoard),
+    manifest, checkpoints, and at the end the exported policy and DONE."""
 
-    def log_row(row: dict) -> None:
-        rows.append(row)
-        atomic_write_text(run_dir / "metrics.csv", metrics_csv(rows))
+    def __init__(self, cfg, action_space: str, seed: int, out_root: Path, start, trainer, cfg_path, seed_batch):
+        from .checkpoints import CKPT_DIR, clean_temporaries, load_train_state
+
+        self.cfg, self.seed, self.trainer = cfg, int(seed), trainer
+        self.run_dir = train_dir(out_root, cfg.id, action_space, seed)
+        self.ckpt_dir = self.run_dir / CKPT_DIR
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        clean_temporaries(self.ckpt_dir)
+        clean_temporaries(self.run_dir)
+        self.state = trainer.init(seed)
+        self.rows: list[dict] = []
+        self.wall_prev = 0.0
+        self.resumed_from = None
+        if start is not None:
+            self.state, meta = load_train_state(start, self.state)
+            self.rows = list(meta.get("rows", []))
+            self.wall_prev = float(meta.get("wall_s", 0.0))
+            self.resumed_from = start.name
+        thash = training_hash(cfg, action_space)
+        self.base_meta = {
+            "experiment": cfg.id, "config_hash": config_hash(cfg), "training_hash": thash, "task": cfg.task.kind,
+            "action_space": action_space, "seed": self.seed, "network": trainer.netcfg,
+        }
+        c = cfg.ppo
+        self.cfg_path = cfg_path
+        self.card = card_name()
+        self.run_info = {
+            "action_space": action_space, "seed": self.seed, "seeds": [self.seed], "card": self.card,
+            "num_devices": trainer.num_devices, "num_envs": c.num_envs, "num_eval_envs": c.num_eval_envs,
+            "env_steps_per_training_step": trainer.env_step_per_training_step,
+            "training_steps_per_epoch": trainer.steps_per_epoch, "epochs": trainer.num_epochs,
+            "total_env_steps": trainer.total_env_steps, "resumed_from": self.resumed_from, "training_hash": thash,
+            "network": trainer.netcfg,
+        }
+        if len(seed_batch) > 1:  # trained together with these seeds, their worlds in one env
+            self.run_info["seed_batch"] = [int(s) for s in seed_batch]
+        atomic_write_json(self.run_dir / "manifest.json", manifest(cfg, cfg_path, **self.run_info, status="running"))
+        atomic_write_text(self.run_dir / "metrics.csv", metrics_csv(self.rows))
+        from tensorboardX import SummaryWriter
+
+        self.writer = SummaryWriter(logdir=str(self.run_dir), flush_secs=30,
+                                    purge_step=(int(self.rows[-1]["step"]) + 1) if self.rows else None)
+        self.saved = int(self.state.epoch) if start is not None else -1
+
+    def log_row(self, row: dict) -> None:
+        self.rows.append(row)
+        atomic_write_text(self.run_dir / "metrics.csv", metrics_csv(self.rows))
         for k, v in row.items():
             if k != "step" and v is not None and not (isinstance(v, float) and math.isnan(v)):
-                writer.add_scalar(k, v, int(row["step"]))
-        writer.flush()
+                self.writer.add_scalar(k, v, int(row["step"]))
+        self.writer.flush()
 
-    saved = [int(state.epoch) if last is not None else -1]
+    def checkpoint(self, wall_s: float, force: bool = False) -> None:
+        from .checkpoints import save_train_state
 
-    def checkpoint(force: bool = False) -> None:
-        e = int(state.epoch)
-        if e == saved[0]:
+        e = int(self.state.epoch)
+        if e == self.saved:
             return
-        if force or e % c.checkpoint_every == 0 or e >= trainer.num_epochs:
-            save_train_state(ckpt_dir, state, {**base_meta, "rows": rows, "wall_s": wall()})
-            saved[0] = e
+        if force or e % self.cfg.ppo.checkpoint_every == 0 or e >= self.trainer.num_epochs:
+            save_train_state(self.ckpt_dir, self.state, {**self.base_meta, "rows": self.rows, "wall_s": wall_s})
+            self.saved = e
+
+    def finish(self, wall_s: float) -> str:
+        from .checkpoints import POLICY_FILE, export_policy
+
+        self.checkpoint(wall_s, force=True)
+        policy = export_policy(self.run_dir, self.run_dir / POLICY_FILE, extra_meta={"card": self.card})
+        atomic_write_json(self.run_dir / "manifest.json", manifest(
+            self.cfg, self.cfg_path, **self.run_info, status="done", wall_time_s=wall_s, env_steps=self.state.env_steps,
+            final_metrics=self.rows[-1] if self.rows else {}, policy_file=POLICY_FILE,
+        ))
+        atomic_write_text(self.run_dir / "DONE", f"{self.state.env_steps} env steps, {wall_s:.1f} s wall\n")
+        return str(policy)
+
+
+def _train_group(cfg, action_space: str, group, out_root: Path, *, progress, cfg_path, stop_after_epochs, deadline,
+                 epoch_estimate_s) -> list[dict]:
+    """Train seeds that start from the same epoch (:func:`resume_groups`) together."""
+    seeds = [s for s, _ in group]
+    t_start = time.perf_counter()
+    trainer = get_trainer(cfg, action_space, seeds if len(seeds) > 1 else seeds[0])
+    t_build = time.perf_counter() - t_start
+    runs = [_RunRecord(cfg, action_space, s, out_root, start, trainer, cfg_path, seeds) for s, start in group]
+    state = trainer.stack_states([r.state for r in runs])
+    t_session = time.perf_counter()
+
+    def wall(r: _RunRecord) -> float:
+        return r.wall_prev + (time.perf_counter() - t_session)
+
+    def take(state) -> None:
+        for i, r in enumerate(runs):
+            r.state = trainer.seed_state(state, i)
+
+    def evaluate_and_log(train_metrics: list[dict]) -> list[dict]:
+        evals = trainer.evaluate_seeds(state, trainer.eval_fields)
+        for r, tm, em in zip(runs, train_metrics, evals):
+            r.log_row(_row(r.state.env_steps, wall(r), tm, em))
+        return evals
 
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=trainer.total_env_steps, initial=state.env_steps, unit="step", unit_scale=True,
-               dynamic_ncols=True, desc=f"{cfg.id} {action_space} seed{seed}", disable=not progress, file=sys.stderr)
+    desc = f"{cfg.id} {action_space} seed{seeds[0]}" if len(seeds) == 1 else \
+        f"{cfg.id} {action_space} seeds {','.join(map(str, seeds))}"
+    bar = tqdm(total=trainer.total_env_steps * len(seeds), initial=sum(r.state.env_steps for r in runs), unit="step",
+               unit_scale=True, dynamic_ncols=True, desc=desc, disable=not progress, file=sys.stderr)
     stopped = False
+    last_epoch_s = epoch_estimate_s
     try:
-        if not rows:  # initial evaluation at step 0 (brax: when num_evals > 1)
-            em = trainer.evaluate(state)
-            log_row(_row(0, wall(), {}, em))
-            checkpoint()
+        if not runs[0].rows:  # initial evaluation at step 0 (brax: when num_evals > 1)
+            evaluate_and_log([{}] * len(runs))
+            for r in runs:
+                r.checkpoint(wall(r))
         epochs_here = 0
-        last_epoch_s = epoch_estimate_s
-        while int(state.epoch) < trainer.num_epochs:
+        while int(runs[0].state.epoch) < trainer.num_epochs:
             if deadline is not None and last_epoch_s is not None and time.perf_counter() + last_epoch_s > deadline:
                 stopped = "time_limit"
-                checkpoint(force=True)
+                for r in runs:
+                    r.checkpoint(wall(r), force=True)
                 break
             t_epoch = time.perf_counter()
-            base = state.env_steps
             last_n = [0]
 
             def on_step(i, done_steps):
-                bar.update(done_steps - last_n[0])
+                bar.update((done_steps - last_n[0]) * len(seeds))
                 last_n[0] = done_steps
 
             state, tm = trainer.run_epoch(state, on_step=on_step if progress else None)
             if not progress:
-                bar.update(state.env_steps - base)
-            em = trainer.evaluate(state)
-            log_row(_row(state.env_steps, wall(), tm, em))
-            bar.set_postfix(sps=f"{tm['training/sps']:.0f}", success=f"{em.get('eval/episode_success', float('nan')):.2f}",
-                            reward=f"{em.get('eval/episode_reward', float('nan')):.2f}")
-            checkpoint()
+                bar.update(trainer.steps_per_epoch * trainer.env_step_per_training_step * len(seeds))
+            tms = [tm] if len(seeds) == 1 else tm
+            take(state)
+            evals = evaluate_and_log(tms)
+            bar.set_postfix(sps=f"{tms[0].get('training/sps_process', tms[0]['training/sps']):.0f}",
+                            success=",".join(f"{e.get('eval/episode_success', float('nan')):.2f}" for e in evals),
+                            reward=",".join(f"{e.get('eval/episode_reward', float('nan')):.2f}" for e in evals))
+            for r in runs:
+                r.checkpoint(wall(r))
             epochs_here += 1
             last_epoch_s = time.perf_counter() - t_epoch
-            if stop_after_epochs is not None and epochs_here >= stop_after_epochs and int(state.epoch) < trainer.num_epochs:
+            if stop_after_epochs is not None and epochs_here >= stop_after_epochs and int(runs[0].state.epoch) < trainer.num_epochs:
                 stopped = "stop_after_epochs"
                 break
     finally:
         bar.close()
-        writer.close()
+        for r in runs:
+            r.writer.close()
 
-    summary = {
-        "run_dir": str(run_dir), "skipped": False, "done": not stopped, "stopped": stopped or None, "resumed_from": resumed_from,
-        "env_steps": state.env_steps, "epoch": int(state.epoch), "wall_s": wall(), "build_s": t_build,
-        "final": rows[-1] if rows else {}, "card": card, "last_epoch_s": last_epoch_s,
-    }
-    if stopped:
-        return summary
-    checkpoint(force=True)
-    policy = export_policy(run_dir, run_dir / POLICY_FILE, extra_meta={"card": card})
-    summary["policy"] = str(policy)
-    atomic_write_json(run_dir / "manifest.json", manifest(
-        cfg, cfg_path, **run_info, status="done", wall_time_s=wall(), env_steps=state.env_steps,
-        final_metrics=rows[-1] if rows else {}, policy_file=POLICY_FILE,
-    ))
-    atomic_write_text(run_dir / "DONE", f"{state.env_steps} env steps, {wall():.1f} s wall\n")
-    return summary
+    out = []
+    for r in runs:
+        summary = {
+            "run_dir": str(r.run_dir), "seed": r.seed, "skipped": False, "done": not stopped, "stopped": stopped or None,
+            "resumed_from": r.resumed_from, "env_steps": r.state.env_steps, "epoch": int(r.state.epoch), "wall_s": wall(r),
+            "build_s": t_build, "final": r.rows[-1] if r.rows else {}, "card": r.card, "last_epoch_s": last_epoch_s,
+            "seed_batch": seeds,
+        }
+        if not stopped:
+            summary["policy"] = r.finish(wall(r))
+            summary["wall_s"] = wall(r)
+        out.append(summary)
+    return out
 
 
 def _summary_from_disk(run_dir: Path) -> dict:
@@ -354,16 +463,19 @@ def resolve_train_config(id_or_file, num_envs=None, steps=None, overrides=()):
 
 
 def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrides,
-                  time_limit_s: Optional[float] = None) -> list[dict]:
+                  time_limit_s: Optional[float] = None, batch_seeds: int = 1) -> list[dict]:
     """``actionbench train``: resolve the config with ``--num-envs``/``--steps``/``--set``,
     then train each (action space, seed) one after another. ``time_limit_s``
     (``--time-limit``): the seconds the whole command may take; each run stops at the
     last epoch boundary that fits (checkpointed), runs not started by then are left for
-    the next call of the same command."""
+    the next call of the same command. ``batch_seeds`` (``--batch-seeds K``): train the
+    seeds not yet done K at a time, batched in one env (:func:`run_training_seeds`)."""
     import click
 
     if time_limit_s is not None and not float(time_limit_s) > 0:
         raise ConfigError(f"--time-limit {time_limit_s!r}: must be a positive number of seconds")
+    if int(batch_seeds) < 1:
+        raise ConfigError(f"--batch-seeds {batch_seeds!r}: must be at least 1")
     deadline = None if time_limit_s is None else time.perf_counter() + float(time_limit_s)
 
     configure_jax()  # persistent compilation cache only where $ACTIONBENCH_JAX_CACHE is set
@@ -376,26 +488,34 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
     results = []
     epoch_s = None  # the last epoch's duration, the next run's estimate (same experiment, similar cost)
     for a in spaces:
-        for s in seed_list:
-            run_dir = train_dir(Path(out), cfg.id, a, s)
-            if deadline is not None and time.perf_counter() >= deadline and not is_done(run_dir):
-                click.echo(f"{a} seed{s}: not run, --time-limit {time_limit_s:g} s reached (the same command runs it)")
-                results.append({"run_dir": str(run_dir), "skipped": False, "done": False, "stopped": "time_limit",
-                                "not_started": True})
+        done = [s for s in seed_list if is_done(train_dir(Path(out), cfg.id, a, s))]
+        pending = [s for s in seed_list if s not in done]
+        # done seeds report first, then the pending ones K at a time
+        chunks = [[s] for s in done] + [pending[i:i + int(batch_seeds)] for i in range(0, len(pending), int(batch_seeds))]
+        for chunk in chunks:
+            if deadline is not None and time.perf_counter() >= deadline and chunk[0] not in done:
+                for s in chunk:
+                    run_dir = train_dir(Path(out), cfg.id, a, s)
+                    click.echo(f"{a} seed{s}: not run, --time-limit {time_limit_s:g} s reached (the same command runs it)")
+                    results.append({"run_dir": str(run_dir), "seed": s, "skipped": False, "done": False,
+                                    "stopped": "time_limit", "not_started": True})
                 continue
-            r = run_training(cfg, a, s, Path(out), progress=True, cfg_path=path, deadline=deadline, epoch_estimate_s=epoch_s)
-            epoch_s = r.get("last_epoch_s") or epoch_s
-            f = r.get("final") or {}
-            if r.get("stopped") == "time_limit":
-                click.echo(f"{a} seed{s}: stopped by --time-limit at {r['env_steps']} env steps (epoch {r['epoch']}, "
-                           f"checkpointed; the same command continues) -> {r['run_dir']}")
-            elif r.get("skipped"):
-                click.echo(f"{a} seed{s}: already done ({r['run_dir']})")
-            else:
-                click.echo(
-                    f"{a} seed{s}: {r['env_steps']} env steps in {r['wall_s']:.0f} s on {r['card']}; "
-                    f"eval success {f.get('eval/episode_success', float('nan')):.3f}, reward {f.get('eval/episode_reward', float('nan')):.3f} "
-                    f"-> {r['run_dir']}"
-                )
-            results.append(r)
+            rs = run_training_seeds(cfg, a, chunk, Path(out), progress=True, cfg_path=path, deadline=deadline,
+                                    epoch_estimate_s=epoch_s)
+            for r in rs:
+                s = r["seed"]
+                epoch_s = r.get("last_epoch_s") or epoch_s
+                f = r.get("final") or {}
+                if r.get("stopped") == "time_limit":
+                    click.echo(f"{a} seed{s}: stopped by --time-limit at {r['env_steps']} env steps (epoch {r['epoch']}, "
+                               f"checkpointed; the same command continues) -> {r['run_dir']}")
+                elif r.get("skipped"):
+                    click.echo(f"{a} seed{s}: already done ({r['run_dir']})")
+                else:
+                    click.echo(
+                        f"{a} seed{s}: {r['env_steps']} env steps in {r['wall_s']:.0f} s on {r['card']}; "
+                        f"eval success {f.get('eval/episode_success', float('nan')):.3f}, reward "
+                        f"{f.get('eval/episode_reward', float('nan')):.3f} -> {r['run_dir']}"
+                    )
+                results.append(r)
     return results
