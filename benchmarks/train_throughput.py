@@ -266,11 +266,17 @@ def _read(path: Path) -> dict:
     return part
 
 
-def run_part(part: str, a, timeout: float) -> dict:
+def parse_part(part: str) -> tuple[str, int, int, list[str]]:
+    """``kind:N[xK][:variant[+variant...]]`` -> (kind, envs, seeds, config overrides)."""
     kind, _, rest = part.partition(":")
     n, _, variant = rest.partition(":")
-    n, _, seeds = n.partition("x")
-    n, seeds = int(n or 1024), int(seeds or 1)
+    n, x, seeds = n.partition("x")
+    try:
+        n, seeds = int(n or 1024), int(seeds if x else 1)
+    except ValueError:
+        raise SystemExit(f"part {part!r}: the second field is N envs or NxK (K seeds batched), e.g. 1024 or 1024x4") from None
+    if kind not in ("ours", "playground") or n < 1 or seeds < 1:
+        raise SystemExit(f"part {part!r}: ours:N[xK][:variant] or playground:N")
     if seeds > 1 and kind != "ours":
         raise SystemExit(f"part {part!r}: batched seeds (NxK) are a part of ours only")
     extra_set = []
@@ -279,6 +285,11 @@ def run_part(part: str, a, timeout: float) -> dict:
             raise SystemExit(f"part {part!r}: the third field is a variant of ours, one of {sorted(VARIANTS)} "
                              "or several joined by '+'")
         extra_set += VARIANTS[v]
+    return kind, n, seeds, extra_set
+
+
+def run_part(part: str, a, timeout: float) -> dict:
+    kind, n, seeds, extra_set = parse_part(part)
     fd, tmp = tempfile.mkstemp(prefix=f"{NAME}-", suffix=".jsonl")
     os.close(fd)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, "--envs", str(n), "--seeds", str(seeds),

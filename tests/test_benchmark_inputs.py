@@ -141,3 +141,15 @@ def test_playground_part_gets_its_own_time_limit():
     assert tt.part_limit("playground:1024", a, left=200, share=100) == 200
     assert tt.part_limit("playground:1024", SimpleNamespace(part_timeout=150.0, playground_timeout=None), 400, 100) == 150
     assert tt.part_limit("ours:1024", SimpleNamespace(part_timeout=None, playground_timeout=None), 400, 100) == 100
+
+
+def test_throughput_parts_parse_envs_batched_seeds_and_variants():
+    """train_throughput.py's part names: ``ours:N[xK][:variant+...]`` (K batched seeds),
+    ``playground:N``; anything else stops before a GPU second is spent."""
+    tt = _load("train_throughput")
+    assert tt.parse_part("ours:1024") == ("ours", 1024, 1, [])
+    assert tt.parse_part("ours:1024x4:s2d+fusebd") == ("ours", 1024, 4, tt.VARIANTS["s2d"] + tt.VARIANTS["fusebd"])
+    assert tt.parse_part("playground:1024") == ("playground", 1024, 1, [])
+    for bad in ("playground:1024x2", "ours:1024x:s2d", "ours:10x24x2", "ours:1024:nope", "ours:0", "mine:1024"):
+        with pytest.raises(SystemExit, match="part"):
+            tt.parse_part(bad)
