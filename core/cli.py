@@ -191,11 +191,14 @@ def report(experiment_id, results, out, partial) -> None:
 @click.option("--action-space", "action_spaces", multiple=True, help="Only these action spaces (repeatable).")
 @click.option("--cpus-per-run", type=float, default=None, help="Ray: CPUs per run when the cluster has no GPUs.")
 @click.option("--worker-out", default=None, help="Ray: results folder on the workers (copied back when the driver cannot see it).")
-def sweep(experiment_id, engine, address, out, retries, overrides, action_spaces, cpus_per_run, worker_out) -> None:
+@click.option("--batch-seeds", "batch_seeds", type=click.IntRange(min=1), default=1, show_default=True, metavar="K",
+              help="Local engine: train K seeds of an action space at a time in one process, their worlds in one env.")
+def sweep(experiment_id, engine, address, out, retries, overrides, action_spaces, cpus_per_run, worker_out, batch_seeds) -> None:
     """Run every (task, action space, seed) of an experiment, locally or on Ray."""
     from actionbench.plugins.training.sweep import sweep_command
 
-    sweep_command(experiment_id, engine, address, out, retries, list(overrides), action_spaces, cpus_per_run, worker_out)
+    sweep_command(experiment_id, engine, address, out, retries, list(overrides), action_spaces, cpus_per_run, worker_out,
+                  batch_seeds=batch_seeds)
 
 
 @main.command("render-grid")

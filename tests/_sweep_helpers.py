@@ -104,3 +104,24 @@ def sleep_run(cfg, action_space, seed, out_root, *, progress=True, cfg_path=None
 
 def calls(counter_dir, action_space: str, seed: int) -> int:
     return len(list(Path(counter_dir).glob(f"{action_space}-seed{seed}.*")))
+
+
+def flaky_batch_run(cfg, action_space, seeds, out_root, *, progress=True, cfg_path=None, counter_dir: str,
+                    no_done: tuple = (), fail_first: dict | None = None):
+    """A batch run function (``run_training_seeds``' signature): records the group it was
+    given (one file per call), writes each seed's folder except, on that seed's first call,
+    those in ``no_done``; ``fail_first[action_space] = k``: its first k groups raise."""
+    key = f"batch-{action_space}-" + "_".join(str(s) for s in seeds)
+    _bump(counter_dir, key)
+    group_calls = len(list(Path(counter_dir).glob(f"batch-{action_space}-*")))
+    if group_calls <= (fail_first or {}).get(action_space, 0):
+        raise RuntimeError(f"injected failure of {key}")
+    firsts = {s: _bump(counter_dir, f"seed-{action_space}-{s}") == 1 for s in seeds}
+    return [fake_run(cfg, action_space, s, out_root, cfg_path=cfg_path)
+            for s in seeds if not (firsts[s] and f"{action_space}/{s}" in no_done)]
+
+
+def batch_groups(counter_dir, action_space: str) -> list[list[int]]:
+    """The seed groups a batch run function was called with for ``action_space``, in order."""
+    files = sorted(Path(counter_dir).glob(f"batch-{action_space}-*"), key=lambda p: int(p.name.rsplit(".", 1)[1]))
+    return [[int(x) for x in p.name.split(".")[0].rsplit("-", 1)[1].split("_")] for p in files]

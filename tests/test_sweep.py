@@ -9,6 +9,7 @@ their own local cluster with 2 CPUs and no GPU.
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import os
 import sys
@@ -136,6 +137,33 @@ def test_local_sweep_retry_report_rerun(tmp_path):
     assert st[f"{EXP}/joint_velocity/seed0"] == ("done", 1)
     for a in SPACES:
         check_run_folder(tmp_path / "r", a, 0)
+
+
+def test_local_sweep_batches_seeds_and_retries_the_failed_ones(tmp_path):
+    """``batch_seeds=2``: the pending seeds of each action space go to the batch run
+    function two at a time, in order, done ones left out; a seed its group left without
+    DONE is retried alone; a group that raises is retried whole; Ray refuses batching."""
+    counter = tmp_path / "calls"
+    seeds = ["seeds=[0,1,2]"]
+    H.fake_run(S.expand(EXP, seeds)[0].cfg, "joint_velocity", 1, tmp_path / "r")  # seed 1 of v already done
+    fn = functools.partial(H.flaky_batch_run, counter_dir=str(counter), no_done=("ee_pose_increment/1",),
+                           fail_first={"ee_pose_velocity": 1})
+    s = S.sweep(EXP, out=tmp_path / "r", retries=1, overrides=seeds, run_fn=fn, batch_seeds=2, progress=False, echo=None)
+    assert not s.failed
+    assert H.batch_groups(counter, "joint_velocity") == [[0, 2]]
+    assert H.batch_groups(counter, "ee_pose_increment") == [[0, 1], [1], [2]]  # seed 1 retried alone
+    assert H.batch_groups(counter, "ee_pose_velocity") == [[0, 1], [0, 1], [2]]  # the raising group again, whole
+    st = status(summary_of(tmp_path / "r"))
+    assert st[f"{EXP}/joint_velocity/seed1"] == ("skipped", 0)
+    assert st[f"{EXP}/ee_pose_increment/seed1"] == ("done", 2) and st[f"{EXP}/ee_pose_increment/seed0"] == ("done", 1)
+    assert st[f"{EXP}/ee_pose_velocity/seed0"] == ("done", 2)
+    for a in SPACES:
+        for seed in (0, 1, 2):
+            check_run_folder(tmp_path / "r", a, seed)
+    with pytest.raises(ActionbenchError, match="--batch-seeds 2: needs --engine local"):
+        S.sweep(EXP, engine="ray", out=tmp_path / "x", overrides=seeds, batch_seeds=2, echo=None)
+    with pytest.raises(ActionbenchError, match="--batch-seeds 0"):
+        S.sweep(EXP, out=tmp_path / "x", overrides=seeds, batch_seeds=0, echo=None)
 
 
 def test_cli_sweep_and_merge(tmp_path, monkeypatch):

@@ -13,7 +13,9 @@ Overrides (``--set KEY=VALUE``) apply to every experiment loaded on the way, so
 Engines:
 
 ``local``
-    One run after another in this process.
+    One run after another in this process; with ``batch_seeds=K`` (``--batch-seeds K``)
+    the pending seeds of each (experiment, action space) K at a time, batched in one env
+    (``run_training_seeds``: each seed bit for bit its own run, docs/sweeps.md).
 ``ray``
     One Ray task per run (``ray`` is the optional extra ``actionbench[ray]``). A task asks
     for ``ppo.num_devices`` GPUs when the cluster has GPUs, else ``cpus_per_run`` CPUs.
@@ -60,6 +62,9 @@ from .sweep_merge import MergeSummary, merge_results
 DEFAULT_RUN_FN = "actionbench.plugins.training.run:run_training"
 #: environment variable naming another run function (``module:function``) for the CLI.
 RUN_FN_ENV = "ACTIONBENCH_SWEEP_RUN_FN"
+#: the run function of batched seeds: ``fn(cfg, action_space, seeds, out_root, *, progress,
+#: cfg_path) -> list``; it writes each seed's run folder and its ``DONE`` last.
+DEFAULT_BATCH_RUN_FN = "actionbench.plugins.training.run:run_training_seeds"
 
 SUMMARY_NAME = "sweep-summary"
 RAY_MISSING = "the ray engine needs Ray: pip install 'actionbench[ray]'"
@@ -227,6 +232,28 @@ def _attempt(run_fn: RunFn, cfg, cfg_path, spec: RunSpec, out_root: Path, progre
     }
 
 
+def _attempt_batch(run_fn: RunFn, cfg, cfg_path, specs: list[RunSpec], out_root: Path, progress: bool) -> dict[str, Any]:
+    """:func:`_attempt` of seeds of one (experiment, action space) trained together:
+    ``ok`` and ``errors`` per seed, in ``specs``' order."""
+    t0 = time.perf_counter()
+    error = tb = result = None
+    try:
+        result = run_fn(cfg, specs[0].action_space, [sp.seed for sp in specs], Path(out_root), progress=progress,
+                        cfg_path=cfg_path)
+    except Exception as exc:  # noqa: BLE001 - one group's failure must not stop the others
+        error, tb = _short_error(exc), traceback.format_exc(limit=20)
+    ok = [is_done(sp.folder(out_root)) for sp in specs]
+    return {
+        "ok": ok,
+        "errors": [None if k else (error or f"run returned without writing {sp.folder(out_root) / 'DONE'}")
+                   for k, sp in zip(ok, specs)],
+        "traceback": tb,
+        "wall_s": time.perf_counter() - t0,
+        "result": _jsonable(result),
+        "host": os.uname().nodename,
+    }
+
+
 def _jsonable(obj: Any) -> Any:
     try:
         return json.loads(json.dumps(obj, default=str))
@@ -354,6 +381,7 @@ def sweep(
     progress: bool = True,
     echo: Callable[[str], None] | None = print,
     reg=None,
+    batch_seeds: int = 1,
 ) -> SweepSummary:
     """Run every training run of ``experiment_id`` that is not finished yet.
 
@@ -361,6 +389,9 @@ def sweep(
     folders not visible under ``out`` are copied back from the worker's node.
     ``gpus_per_run`` defaults to ``ppo.num_devices`` when the cluster has GPUs, else 0.
     ``action_spaces`` keeps only the runs of these action spaces (seeds: ``--set seeds=[..]``).
+    ``batch_seeds`` (local engine): train up to this many seeds of an action space together
+    through ``run_fn``, then a batch run function (default :data:`DEFAULT_BATCH_RUN_FN`);
+    each seed's record gets the group's wall time.
     """
     if engine not in ("local", "ray"):
         raise ConfigError(f"--engine {engine!r}: expected 'local' or 'ray'")
@@ -368,6 +399,10 @@ def sweep(
         raise ConfigError(f"--retries {retries!r}: must be an integer >= 0")
     if engine == "local" and (address or worker_out):
         raise ConfigError("--address and worker_out need --engine ray")
+    if not isinstance(batch_seeds, int) or batch_seeds < 1:
+        raise ConfigError(f"--batch-seeds {batch_seeds!r}: must be an integer >= 1")
+    if batch_seeds > 1 and engine != "local":
+        raise ConfigError(f"--batch-seeds {batch_seeds}: needs --engine local (a Ray task trains one run)")
     out = Path(out).absolute()
     top_id, sets = _expand(experiment_id, overrides, reg)
     if action_spaces is not None:
@@ -395,7 +430,10 @@ def sweep(
     try:
         if todo:
             by_exp = {ts.cfg.id: ts for ts in sets}
-            if engine == "local":
+            if engine == "local" and batch_seeds > 1:
+                _run_local_batched(todo, by_exp, out, retries, resolve_run_fn(run_fn or DEFAULT_BATCH_RUN_FN), batch_seeds,
+                                   progress, say, update)
+            elif engine == "local":
                 _run_local(todo, by_exp, out, retries, resolve_run_fn(run_fn), progress, say, update)
             else:
                 from .sweep_ray import _run_ray  # Ray's engine imports this module: no import cycle at load
@@ -446,11 +484,40 @@ def _run_local(todo, by_exp, out, retries, fn, progress, say, update):
         update()
 
 
+def _run_local_batched(todo, by_exp, out, retries, fn, k, progress, say, update):
+    """The pending seeds of each (experiment, action space), in order, ``k`` at a time; a
+    seed that failed is retried with the group's other failed seeds."""
+    groups: dict[tuple[str, str], list] = {}
+    for r in todo:
+        groups.setdefault((r.spec.experiment, r.spec.action_space), []).append(r)
+    for (exp, _), members in groups.items():
+        ts = by_exp[exp]
+        for i in range(0, len(members), k):
+            pending = members[i:i + k]
+            while pending:
+                for r in pending:
+                    r.status, r.attempts = "running", r.attempts + 1
+                rec = _attempt_batch(fn, ts.cfg, ts.cfg_path, [r.spec for r in pending], out, progress)
+                again = []
+                for r, ok, err in zip(pending, rec["ok"], rec["errors"]):
+                    r.wall_s += rec["wall_s"]
+                    r.host = rec["host"]
+                    if ok:
+                        r.status, r.error = "done", None
+                    elif _retry_after_failure(r, {"error": err, "traceback": rec["traceback"]}, retries, say):
+                        again.append(r)
+                for r in pending:
+                    if r not in again:
+                        say(f"{r.spec.name}: {r.status} ({r.wall_s:.1f} s, seeds {[x.spec.seed for x in pending]} together)")
+                update()
+                pending = again
+
+
 # -- CLI entry points ------------------------------------------------------------------
 
 
 def sweep_command(experiment_id, engine, address, out, retries, overrides, action_spaces=None, cpus_per_run=None,
-                  worker_out=None) -> SweepSummary:
+                  worker_out=None, batch_seeds: int = 1) -> SweepSummary:
     """``actionbench sweep``: run, print the summary table; exit 2 if a run failed."""
     import click
 
@@ -461,6 +528,8 @@ def sweep_command(experiment_id, engine, address, out, retries, overrides, actio
         extra["cpus_per_run"] = cpus_per_run
     if worker_out is not None:
         extra["worker_out"] = worker_out
+    if batch_seeds != 1:
+        extra["batch_seeds"] = batch_seeds
     summary = sweep(
         experiment_id,
         engine=engine,
