@@ -624,8 +624,9 @@ class PPOTrainer:
         """One training epoch (``steps_per_epoch`` training steps) from an env reset.
 
         Returns ``(new_state, metrics)``; ``metrics`` has ``training/sps``, the epoch's
-        mean loss terms (``training/<name>``) and rollout statistics (``train/...``).
-        ``on_step(i, env_steps_done_in_epoch)`` is called after each step finishes.
+        mean loss terms (``training/<name>``) and rollout statistics (``train/...``); with
+        batched seeds it is a list of such dicts, one per seed. ``on_step(i,
+        env_steps_done_in_epoch)`` is called after each step finishes (one seed's env steps).
         """
         multi = self.num_devices > 1
         t0 = time.perf_counter()
