@@ -134,9 +134,10 @@ def get_trainer(cfg, action_space: str, seed: int | Sequence[int] = 0):
         trainer.env.unwrapped.set_dr_keys([dr_key(s) for s in seeds])
         trainer.eval_env.set_dr_key(eval_keys[0])
     if changed:
-        e = trainer.eval_env  # a single seed evaluates in the eval env's own draw
-        trainer.eval_fields = None if len(seeds) == 1 else [
-            randomized_fields(e._mj, e._base_mx, e.spec.randomizers, k, e.num_worlds) for k in eval_keys]
+        # a single seed evaluates in the eval env's own draw, which is the first seed's
+        e = trainer.eval_env
+        trainer.eval_fields = None if len(seeds) == 1 else [e.model_fields] + [
+            randomized_fields(e._mj, e._base_mx, e.spec.randomizers, k, e.num_worlds) for k in eval_keys[1:]]
         trainer.dr_seeds = seeds
     _TRAINERS[key] = trainer  # most recent last
     return trainer

@@ -211,22 +211,30 @@ def _short_error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {msg[-1] if msg else ''}"[:500]
 
 
-def _attempt(run_fn: RunFn, cfg, cfg_path, spec: RunSpec, out_root: Path, progress: bool) -> dict[str, Any]:
-    """Run once; return a JSON-able record (never raises an ordinary exception)."""
+def _guarded_call(call: Callable[[], Any]) -> tuple[Any, str | None, str | None, float]:
+    """``call()`` as an attempt: (result, error, traceback, wall seconds); an ordinary
+    exception becomes the error, it does not propagate."""
     t0 = time.perf_counter()
     try:
-        result = run_fn(cfg, spec.action_space, spec.seed, Path(out_root), progress=progress, cfg_path=cfg_path)
-        ok = is_done(spec.folder(out_root))
-        error = None if ok else f"run returned without writing {spec.folder(out_root) / 'DONE'}"
-        tb = None
+        return call(), None, None, time.perf_counter() - t0
     except Exception as exc:  # noqa: BLE001 - one run's failure must not stop the others
-        ok, result = is_done(spec.folder(out_root)), None
-        error, tb = _short_error(exc), traceback.format_exc(limit=20)
+        return None, _short_error(exc), traceback.format_exc(limit=20), time.perf_counter() - t0
+
+
+def _missing_done(spec: RunSpec, out_root: Path) -> str:
+    return f"run returned without writing {spec.folder(out_root) / 'DONE'}"
+
+
+def _attempt(run_fn: RunFn, cfg, cfg_path, spec: RunSpec, out_root: Path, progress: bool) -> dict[str, Any]:
+    """Run once; return a JSON-able record (never raises an ordinary exception)."""
+    result, error, tb, wall_s = _guarded_call(
+        lambda: run_fn(cfg, spec.action_space, spec.seed, Path(out_root), progress=progress, cfg_path=cfg_path))
+    ok = is_done(spec.folder(out_root))
     return {
         "ok": ok,
-        "error": error,
+        "error": None if ok else (error or _missing_done(spec, out_root)),
         "traceback": tb,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s,
         "result": _jsonable(result),
         "host": os.uname().nodename,
     }
@@ -235,20 +243,15 @@ def _attempt(run_fn: RunFn, cfg, cfg_path, spec: RunSpec, out_root: Path, progre
 def _attempt_batch(run_fn: RunFn, cfg, cfg_path, specs: list[RunSpec], out_root: Path, progress: bool) -> dict[str, Any]:
     """:func:`_attempt` of seeds of one (experiment, action space) trained together:
     ``ok`` and ``errors`` per seed, in ``specs``' order."""
-    t0 = time.perf_counter()
-    error = tb = result = None
-    try:
-        result = run_fn(cfg, specs[0].action_space, [sp.seed for sp in specs], Path(out_root), progress=progress,
-                        cfg_path=cfg_path)
-    except Exception as exc:  # noqa: BLE001 - one group's failure must not stop the others
-        error, tb = _short_error(exc), traceback.format_exc(limit=20)
+    result, error, tb, wall_s = _guarded_call(
+        lambda: run_fn(cfg, specs[0].action_space, [sp.seed for sp in specs], Path(out_root), progress=progress,
+                       cfg_path=cfg_path))
     ok = [is_done(sp.folder(out_root)) for sp in specs]
     return {
         "ok": ok,
-        "errors": [None if k else (error or f"run returned without writing {sp.folder(out_root) / 'DONE'}")
-                   for k, sp in zip(ok, specs)],
+        "errors": [None if k else (error or _missing_done(sp, out_root)) for k, sp in zip(ok, specs)],
         "traceback": tb,
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": wall_s,
         "result": _jsonable(result),
         "host": os.uname().nodename,
     }
@@ -389,9 +392,9 @@ def sweep(
     folders not visible under ``out`` are copied back from the worker's node.
     ``gpus_per_run`` defaults to ``ppo.num_devices`` when the cluster has GPUs, else 0.
     ``action_spaces`` keeps only the runs of these action spaces (seeds: ``--set seeds=[..]``).
-    ``batch_seeds`` (local engine): train up to this many seeds of an action space together
-    through ``run_fn``, then a batch run function (default :data:`DEFAULT_BATCH_RUN_FN`);
-    each seed's record gets the group's wall time.
+    ``batch_seeds`` (local engine): train up to this many seeds of an action space together;
+    ``run_fn`` is then a batch run function (default :data:`DEFAULT_BATCH_RUN_FN`) and each
+    seed's record gets the group's wall time.
     """
     if engine not in ("local", "ray"):
         raise ConfigError(f"--engine {engine!r}: expected 'local' or 'ray'")
