@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import contextlib
 import statistics
 import sys
@@ -120,6 +121,15 @@ def summarize(rows: list[dict], task_kind: str) -> dict:
     return out
 
 
+def _shown(path: Path) -> str:
+    """The policy's path relative to the repo root where it lies inside it (JSON that is committed
+    should not carry one machine's absolute paths), else as given."""
+    try:
+        return str(path.resolve().relative_to(Path(__file__).resolve().parents[1]))
+    except ValueError:
+        return str(path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--experiment", default="table-real-push")
@@ -136,6 +146,7 @@ def main(argv=None):
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.episode_loop import start_poses
     from actionbench.plugins.report.reproduce import PolicyRun, backend_for, make_policy, trained_runs
+    from actionbench.plugins.training.checkpoints import resolve_source
 
     cfg, cfg_path = load_experiment(args.experiment)
     if args.checkpoint:
@@ -167,8 +178,11 @@ def main(argv=None):
         results.append({"summary": s, "episodes": rows})
         print(table([s], ["variant", "scale", "base", "trials", s["headline"], "net_displacement_m_median",
                           "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "wall_s"]), flush=True)
-    payload = {"experiment": args.experiment, "action_space": args.action_space, "policy": str(run.checkpoint),
-               "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
+    # the file's hash, not only its path: a shipped policy is replaced in place when a longer run lands,
+    # and git_sha alone does not say which one ran when the tree was not yet committed
+    policy_file = resolve_source(run.checkpoint)
+    payload = {"experiment": args.experiment, "action_space": args.action_space, "policy": _shown(policy_file),
+               "policy_sha256": hashlib.sha256(policy_file.read_bytes()).hexdigest(), "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
                "variants": results}
     cols = ["variant", "scale", "base", "trials", "success_mean", "pushed_distance_m_median", "net_displacement_m_median",
             "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "terminations"]
