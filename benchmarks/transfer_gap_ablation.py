@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import hashlib
 import contextlib
 import statistics
 import sys
@@ -146,7 +145,7 @@ def main(argv=None):
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.episode_loop import start_poses
     from actionbench.plugins.report.reproduce import PolicyRun, backend_for, make_policy, trained_runs
-    from actionbench.plugins.training.checkpoints import resolve_source
+    from actionbench.plugins.training.checkpoints import resolve_source, source_sha256
 
     cfg, cfg_path = load_experiment(args.experiment)
     if args.checkpoint:
@@ -178,11 +177,11 @@ def main(argv=None):
         results.append({"summary": s, "episodes": rows})
         print(table([s], ["variant", "scale", "base", "trials", s["headline"], "net_displacement_m_median",
                           "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "wall_s"]), flush=True)
-    # the file's hash, not only its path: a shipped policy is replaced in place when a longer run lands,
-    # and git_sha alone does not say which one ran when the tree was not yet committed
-    policy_file = resolve_source(run.checkpoint)
-    payload = {"experiment": args.experiment, "action_space": args.action_space, "policy": _shown(policy_file),
-               "policy_sha256": hashlib.sha256(policy_file.read_bytes()).hexdigest(), "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
+    # the file's hash, not only its path: git_sha alone does not say which policy ran when a
+    # shipped file was replaced in a tree not yet committed
+    payload = {"experiment": args.experiment, "action_space": args.action_space,
+               "policy": _shown(resolve_source(run.checkpoint)), "policy_sha256": source_sha256(run.checkpoint),
+               "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
                "variants": results}
     cols = ["variant", "scale", "base", "trials", "success_mean", "pushed_distance_m_median", "net_displacement_m_median",
             "cube_collision_steps_median", "failed_grasps_mean", "jerk_mean_median", "terminations"]

@@ -165,15 +165,13 @@ def run_identity(cfg, run: PolicyRun, backend) -> dict:
     and the policy's content (sha256 of the file the checkpoint policy loads, or the policy
     plugin's params). Not the backend's ``describe()``: the real robot's facts may read
     differently after a reconnect, and an interrupted real evaluation must resume."""
-    import hashlib
-
     from actionbench.core.config import config_hash
 
     ident = {"config_hash": config_hash(cfg), "backend": backend.name, "policy": run.name}
     if run.checkpoint is not None:
-        from actionbench.plugins.training.checkpoints import resolve_source
+        from actionbench.plugins.training.checkpoints import source_sha256
 
-        ident["policy_sha256"] = hashlib.sha256(resolve_source(run.checkpoint).read_bytes()).hexdigest()
+        ident["policy_sha256"] = source_sha256(run.checkpoint)
     else:
         # JSON-mode dump: the same values a manifest read back from disk holds
         ident["policy_params"] = run.policy_params.model_dump(mode="json") if run.policy_params is not None else None

@@ -202,6 +202,14 @@ def _unflatten_like(template, arrays: dict[str, np.ndarray], src, what: str, *, 
 # -- exported policies ----------------------------------------------------------------
 
 
+def source_sha256(path: str | Path) -> str:
+    """sha256 of the file :func:`resolve_source` finds for ``path``: a policy's identity by
+    content (a shipped policy is replaced in place when a longer run lands)."""
+    import hashlib
+
+    return hashlib.sha256(resolve_source(path).read_bytes()).hexdigest()
+
+
 def resolve_source(path: str | Path) -> Path:
     """The checkpoint or policy file that :func:`load_inference_fn` loads for ``path``: the
     file itself, or a run folder's ``policy.npz``, else its latest checkpoint."""
