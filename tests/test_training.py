@@ -228,7 +228,7 @@ def test_progress_callback_sees_every_step_in_order_and_changes_nothing():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def _leaves_equal(a, b) -> list[int]:
+def _differing_leaves(a, b) -> list[int]:
     """Indices of the leaves where two pytrees differ (shape, dtype or any bit)."""
     la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
     assert len(la) == len(lb)
@@ -263,10 +263,10 @@ def test_batched_seeds_train_as_their_own_runs():
             assert got[i]["training/sps_process"] == 2 * got[i]["training/sps"]
     evals = batched.evaluate_seeds(both)
     for i in range(2):
-        assert not _leaves_equal(batched.seed_state(both, i), alone[i]), f"seed {seeds[i]} left its own run"
+        assert not _differing_leaves(batched.seed_state(both, i), alone[i]), f"seed {seeds[i]} left its own run"
         assert evals[i] == {**single.evaluate(alone[i]), "eval/epoch_eval_time": evals[i]["eval/epoch_eval_time"],
                             "eval/sps": evals[i]["eval/sps"]}
-    assert _leaves_equal(alone[0].core.params, alone[1].core.params)  # two seeds, two different runs
+    assert _differing_leaves(alone[0].core.params, alone[1].core.params)  # two seeds, two different runs
 
 
 def test_resume_groups_start_seeds_together_from_an_epoch_they_all_hold(tmp_path):
