@@ -48,6 +48,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _common import device_name, save, slug, table  # noqa: E402
 
+REPO = Path(__file__).resolve().parents[1]  # committed JSON names the policy relative to the repo
+
 NO_LATENCY = ["evaluation.backend.command_latency_s=0.0", "evaluation.backend.camera_latency_s=0.0"]
 TWIN_VARIANTS = [
     # (name, backend, action space taken from: "protocol" | "scale" | "training", no latencies, sim's actuators)
@@ -120,15 +122,6 @@ def summarize(rows: list[dict], task_kind: str) -> dict:
     return out
 
 
-def _shown(path: Path) -> str:
-    """The policy's path relative to the repo root where it lies inside it (JSON that is committed
-    should not carry one machine's absolute paths), else as given."""
-    try:
-        return str(path.resolve().relative_to(Path(__file__).resolve().parents[1]))
-    except ValueError:
-        return str(path)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--experiment", default="table-real-push")
@@ -145,6 +138,7 @@ def main(argv=None):
     from actionbench.core.provenance import git_sha, package_versions
     from actionbench.plugins.backends.episode_loop import start_poses
     from actionbench.plugins.report.reproduce import PolicyRun, backend_for, make_policy, trained_runs
+    from actionbench.plugins.report.results_io import display_path
     from actionbench.plugins.training.checkpoints import resolve_source, source_sha256
 
     cfg, cfg_path = load_experiment(args.experiment)
@@ -180,7 +174,7 @@ def main(argv=None):
     # the file's hash, not only its path: git_sha alone does not say which policy ran when a
     # shipped file was replaced in a tree not yet committed
     payload = {"experiment": args.experiment, "action_space": args.action_space,
-               "policy": _shown(resolve_source(run.checkpoint)), "policy_sha256": source_sha256(run.checkpoint),
+               "policy": display_path(resolve_source(run.checkpoint), base=REPO), "policy_sha256": source_sha256(run.checkpoint),
                "trials": len(episodes), "git_sha": git_sha(), "packages": package_versions(), "device": device_name(),
                "variants": results}
     cols = ["variant", "scale", "base", "trials", "success_mean", "pushed_distance_m_median", "net_displacement_m_median",

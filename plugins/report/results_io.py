@@ -132,9 +132,11 @@ def subdirs(folder: Path) -> list[Path]:
     return sorted(p for p in Path(folder).iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
-def display_path(path: Path) -> str:
+def display_path(path: Path, base: Path | None = None) -> str:
+    """``path`` relative to ``base`` (default: the working directory) where it lies inside it,
+    else as given: printed and committed paths should not carry one machine's absolute paths."""
     p = Path(path)
     try:
-        return str(p.resolve().relative_to(Path.cwd().resolve()))
+        return str(p.resolve().relative_to(Path(base or Path.cwd()).resolve()))
     except ValueError:
         return str(p)
