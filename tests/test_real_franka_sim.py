@@ -351,23 +351,37 @@ def sim_io(franka_sim):
 
 
 def _joint_speed(io, window=0.05):
-    """Speed from two positions ``window`` apart. (With the Menagerie franka_fr3 model the
-    sim's reported joint-7 velocity chatters at about +-0.08 rad/s while the joint holds
-    its position to 1e-4 rad, so rest is judged from positions.)"""
-    q0 = io.read().q
-    time.sleep(window)
-    return np.abs(io.read().q - q0) / window
+    """Speed from two positions ``window`` seconds of robot time apart. (With the Menagerie
+    franka_fr3 model the sim's reported joint-7 velocity chatters at about +-0.08 rad/s while
+    the joint holds its position to 1e-4 rad, so rest is judged from positions.) The window
+    is on the robot's clock, not on wall time: franka-sim's clock slows when the machine is
+    loaded, and a wall-clock window would then see less motion than there was."""
+    m0 = io.read()
+    t0 = m0.extra["robot_time_s"]
+    wall_deadline = time.monotonic() + 10.0  # a stalled server clock fails here, not hangs
+    while True:
+        time.sleep(window / 5)
+        m1 = io.read()
+        dt = m1.extra["robot_time_s"] - t0
+        if dt >= window:
+            return np.abs(m1.q - m0.q) / dt
+        assert time.monotonic() < wall_deadline, f"franka-sim's robot clock advanced only {dt:.3f} s in 10 s"
 
 
-def _settle(io, timeout=5.0):
+def _settle(io, timeout=5.0, stall_s=60.0):
     """Wait until the simulated arm is at rest (the sim servo settles after a motion ends).
 
-    The timeout is generous on purpose: this 2-core machine's speed varies from run to run
-    (franka-sim's robot clock ran at 0.3-0.9x wall time within one hour, 2026-12-14), and a
-    wait for a condition costs only what the condition takes."""
-    deadline = time.monotonic() + timeout
+    ``timeout`` is robot time: franka-sim's robot clock ran at 0.3-0.9x wall time on this
+    2-core machine (2026-12-14), and a 5 s wall-clock wait missed by 6 ms once when the
+    suite ran beside another job (2026-12-15). Judged on the robot's clock, the servo gets
+    the same 5 s whatever the load. ``stall_s`` of wall time is only a backstop for a server
+    whose clock stopped."""
+    t_start = io.read().extra["robot_time_s"]
+    wall_deadline = time.monotonic() + stall_s
     while np.max(_joint_speed(io)) > 0.01:
-        assert time.monotonic() < deadline, "the simulated arm did not come to rest"
+        elapsed = io.read().extra["robot_time_s"] - t_start
+        assert elapsed < timeout, f"the simulated arm did not come to rest within {timeout} s of robot time"
+        assert time.monotonic() < wall_deadline, f"franka-sim's robot clock advanced only {elapsed:.2f} s in {stall_s} s of wall time"
 
 
 def _home(io):
