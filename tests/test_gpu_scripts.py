@@ -129,3 +129,85 @@ def test_ingest_names_a_broken_manifest_and_changes_nothing(tmp_path):
     with pytest.raises(ResultsError, match=r"joint_velocity/seed0/manifest.json: not valid JSON"):
         ingest(_tarball(res, tmp_path / "r.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-14")
     assert _digest(repo) == before
+
+
+# -- bg.sh: a long device job in the background, looked in on by short calls -----------
+
+BG_SH = ROOT / "benchmarks" / "gpu" / "bg.sh"
+
+
+def _bg(*args, bg: Path, out: Path, timeout=60):
+    return subprocess.run(["bash", str(BG_SH), *args], capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, "BG_DIR": str(bg), "OUT": str(out)})
+
+
+def test_background_job_outlives_its_call_and_each_wait_brings_back_its_state(tmp_path):
+    """The device tool kills what a call leaves running; a job started by ``bg.sh start`` is in
+    its own session and runs on. Each wait returns the log since the last one and the results
+    packed so far; once the job has ended, what it wrote to its OUT and its exit status."""
+    import signal
+    import tarfile
+    import time
+
+    bg, res, go = tmp_path / "bg", tmp_path / "res", tmp_path / "go"
+    run = res / "exp" / "train" / "joint_velocity" / "seed0"
+    run.mkdir(parents=True)
+    job = (f"echo first line; printf 'step,sps,eval/episode_success\\n100,9.5,0.25\\n' > {run}/metrics.csv; "
+           f"while [ ! -f {go} ]; do sleep 0.1; done; echo second line; "
+           f"printf '200,9.5,0.75\\n' >> {run}/metrics.csv; touch {run}/DONE; "
+           "mkdir -p $OUT && echo packed-by-job > $OUT/results-exp.tar.gz; exit 7")
+    # the "call": a process group that is killed as soon as `start` has returned
+    call = subprocess.Popen(["bash", "-c", f'bash "{BG_SH}" start "$JOB"; sleep 30'], start_new_session=True,
+                            env={**os.environ, "BG_DIR": str(bg), "OUT": str(tmp_path / "out0"), "JOB": job},
+                            stdout=subprocess.PIPE, text=True)
+    assert call.stdout.readline().startswith("bg.sh: started pid ")
+    os.killpg(call.pid, signal.SIGKILL)
+    call.wait(timeout=10)
+
+    deadline = time.time() + 20
+    while not (run / "metrics.csv").exists() and time.time() < deadline:
+        time.sleep(0.1)
+    r = _bg("wait", "1", str(res), "exp", bg=bg, out=tmp_path / "out1")
+    assert r.returncode == 0, r.stderr
+    assert "first line" in r.stdout and "the job is running" in r.stdout
+    assert "exp/train/joint_velocity/seed0/metrics.csv: step 100, eval success 0.25, 10 env steps/s" in r.stdout
+    with tarfile.open(tmp_path / "out1" / "results-exp.tar.gz") as tf:
+        assert "./exp/train/joint_velocity/seed0/metrics.csv" in tf.getnames()
+    assert (tmp_path / "out1" / "bg.log").read_text().startswith("first line")
+
+    second = _bg("start", "echo another", bg=bg, out=tmp_path / "out2")
+    assert second.returncode == 3 and "a job is running already" in second.stderr
+
+    go.touch()
+    r = _bg("wait", "30", str(res), "exp", bg=bg, out=tmp_path / "out3")
+    assert r.returncode == 7, r.stdout + r.stderr
+    assert "first line" not in r.stdout and "second line" in r.stdout  # only what is new since the last wait
+    assert "step 200, eval success 0.75" in r.stdout and "ended after" in r.stdout and "status 7" in r.stdout
+    assert (tmp_path / "out3" / "results-exp.tar.gz").read_text() == "packed-by-job\n"  # the job's own, not a wait's
+
+
+@pytest.mark.parametrize("args", [[], ["start"], ["start", ""], ["wait"], ["wait", "soon"], ["wait", "5"],
+                                  ["wait", "5", "res"], ["frobnicate"]])
+def test_background_script_refuses_bad_use(tmp_path, args):
+    r = _bg(*args, bg=tmp_path / "never-started", out=tmp_path / "out")
+    assert r.returncode == 2 and "bg.sh" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_background_job_killed_without_status_is_reported_and_its_results_still_packed(tmp_path):
+    import signal
+    import tarfile
+    import time
+
+    bg, res = tmp_path / "bg", tmp_path / "res"
+    run = res / "exp" / "train" / "dq" / "seed0"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "ckpt_0001.npz").write_bytes(b"ckpt")
+    r = _bg("start", "sleep 60", bg=bg, out=tmp_path / "out0")
+    assert r.returncode == 0, r.stderr
+    os.killpg(int((bg / "pid").read_text()), signal.SIGKILL)  # the job's whole session, as the OOM killer might
+    time.sleep(0.5)
+    r = _bg("wait", "5", str(res), "exp", bg=bg, out=tmp_path / "out1")
+    assert r.returncode == 1 and "gone" in r.stderr
+    with tarfile.open(tmp_path / "out1" / "results-exp.tar.gz") as tf:
+        assert "./exp/train/dq/seed0/checkpoints/ckpt_0001.npz" in tf.getnames()

@@ -22,6 +22,10 @@ if [ -n "${RESUME:-}" ] && [ -d "$RESUME" ]; then
 fi
 BATCH_SEEDS=${BATCH_SEEDS:-1}
 if [ "$BATCH_SEEDS" -gt 1 ]; then SEED_GROUPS=("$SEEDS"); else read -r -a SEED_GROUPS <<< "$SEEDS"; fi
+# line by line through the filters (the progress bar's \r made lines), so that a job run by
+# bg.sh shows its progress as it goes, not at the end of each run
+LINEBUF=$(command -v stdbuf > /dev/null && echo "stdbuf -oL")
+AWK=awk; awk -W version 2>&1 | grep -q mawk && AWK="awk -W interactive"  # mawk reads its input in blocks otherwise
 start=$(date +%s)
 for G in "${SEED_GROUPS[@]}"; do
 for a in $SPACES; do
@@ -33,7 +37,8 @@ for a in $SPACES; do
   # epoch lost); `timeout` stays as the hard guard a few seconds later
   timeout $left actionbench train $EXP --action-space $a $seed_args --batch-seeds $BATCH_SEEDS --steps $STEPS --out $RES \
     --time-limit $(( left > 30 ? left - 10 : left )) ${EXTRA_ARGS:-} 2>&1 \
-    | grep -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   " | tr '\r' '\n' | grep -v -E "^\s*$" | awk 'NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/'
+    | $LINEBUF tr '\r' '\n' | grep --line-buffered -v -E "^Module |linesearch|solver iterations|To disable the print|Warp CUDA|^   |^\s*$" \
+    | $AWK '(NR%20==1 || /eval|seed|Error|error|Traceback|done|steps in/) { print; fflush() }'
   for s in $G; do
     run=$RES/$EXP/train/$a/seed$s
     export_run "$run"
