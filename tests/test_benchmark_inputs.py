@@ -153,3 +153,12 @@ def test_throughput_parts_parse_envs_batched_seeds_and_variants():
     for bad in ("playground:1024x2", "ours:1024x:s2d", "ours:10x24x2", "ours:1024:nope", "ours:0", "mine:1024"):
         with pytest.raises(SystemExit, match="part"):
             tt.parse_part(bad)
+
+
+def test_twin_float_sensitivity_sets_only_the_isa_cap():
+    flags = _load("twin_float_sensitivity").xla_flags
+    assert flags("", "native") == ""
+    assert flags("--xla_force_host_platform_device_count=2", "AVX2") == (
+        "--xla_force_host_platform_device_count=2 --xla_cpu_max_isa=AVX2")
+    assert flags("--xla_cpu_max_isa=AVX --foo=1", "native") == "--foo=1"  # a cap from outside is replaced
+    assert flags("--xla_cpu_max_isa=AVX", "SSE4_2") == "--xla_cpu_max_isa=SSE4_2"
