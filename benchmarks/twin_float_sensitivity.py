@@ -18,7 +18,6 @@ nothing: read it as the spread to expect from one machine to another.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import subprocess
 import sys
@@ -41,7 +40,10 @@ def xla_flags(existing: str, isa: str) -> str:
     return " ".join(flags)
 
 
-def run_eval(experiment: str, space: str, policy: str | None, isa: str, out: Path) -> tuple[list[dict], float]:
+def run_eval(experiment: str, space: str, policy: str | None, isa: str, out: Path) -> tuple[dict, float]:
+    """One ``actionbench eval`` in its own process: (its episode table as ``read_episodes`` gives it, wall s)."""
+    from actionbench.plugins.report.results_io import read_episodes
+
     env = dict(os.environ)
     env["XLA_FLAGS"] = xla_flags(env.get("XLA_FLAGS", ""), isa)
     env.pop("ACTIONBENCH_JAX_CACHE", None)  # each cap compiles its own code, never a cached one
@@ -53,8 +55,7 @@ def run_eval(experiment: str, space: str, policy: str | None, isa: str, out: Pat
     if r.returncode != 0:
         sys.exit(f"{' '.join(cmd)} (XLA_FLAGS={env['XLA_FLAGS']!r}) failed:\n{r.stderr[-2000:]}")
     [episodes] = list(out.glob(f"{experiment}/eval/twin/*/episodes.csv"))
-    with open(episodes, newline="") as f:
-        return list(csv.DictReader(f)), wall
+    return read_episodes(episodes), wall
 
 
 def main(argv=None):
@@ -74,20 +75,20 @@ def main(argv=None):
             print(f"{name} on the twin, XLA capped at {isa} ...", flush=True)
             runs[isa] = run_eval(args.experiment, args.action_space, args.policy, isa, Path(tmp) / isa)
 
-    def outcome(ep):
-        return ep["success"], ep["termination"]
+    def outcomes(eps):
+        return list(zip(eps["success"], eps["termination"]))
 
-    ref = runs[args.isa[0]][0]
+    ref = outcomes(runs[args.isa[0]][0])
     rows = []
     for isa, (eps, wall) in runs.items():
-        jerk = [float(e["jerk_mean"]) for e in eps]
+        mine = outcomes(eps)
         rows.append({
             "XLA CPU cap": isa,
-            "successes": f"{sum(e['success'] == '1' for e in eps)}/{len(eps)}",
-            "mean jerk": f"{sum(jerk) / len(jerk):.3f}",
-            f"trials ending otherwise than {args.isa[0]}": sum(outcome(a) != outcome(b) for a, b in zip(eps, ref)),
+            "successes": f"{int(eps['success'].sum())}/{len(mine)}",
+            "mean jerk": f"{eps['jerk_mean'].mean():.3f}",
+            f"trials ending otherwise than {args.isa[0]}": sum(a != b for a, b in zip(mine, ref)),
             "wall s": wall,
-            "outcomes": " ".join("S" if e["success"] == "1" else e["termination"][:1] for e in eps),
+            "outcomes": " ".join("S" if ok else term[:1] for ok, term in mine),
         })
     cols = list(rows[0])
     print(table(rows, cols))
@@ -95,7 +96,8 @@ def main(argv=None):
     path = save(f"twin_float_sensitivity-{name}", {
         "device": "cpu", "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
         "experiment": args.experiment, "action_space": args.action_space, "policy": name, "rows": rows,
-        "episodes": {isa: eps for isa, (eps, _) in runs.items()},
+        "episodes": {isa: {c: v if isinstance(v, list) else v.tolist() for c, v in eps.items()}
+                     for isa, (eps, _) in runs.items()},
     })
     print(f"wrote {path}")
 

@@ -51,7 +51,7 @@ wait)
   [[ "$2" =~ ^[0-9]+$ ]] || { echo "bg.sh wait: SECONDS must be a whole number, not '$2'" >&2; exit 2; }
   [ -f "$BG/pid" ] || { echo "bg.sh wait: no job was started here ($BG/pid is missing)" >&2; exit 2; }
   end=$((SECONDS + $2))
-  while ! [ -f "$BG/rc" ] && running && [ $SECONDS -lt $end ]; do sleep 2; done
+  while running && [ $SECONDS -lt $end ]; do sleep 2; done
   seen=$(cat "$BG/seen" 2>/dev/null || echo 0)
   size=$(stat -c %s "$BG/log")
   tail -c +$((seen + 1)) "$BG/log" | head -c $((size - seen))
