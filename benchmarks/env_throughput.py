@@ -13,7 +13,9 @@ holds the arm still, so the physics is a resting arm's; ``--actions uniform`` fe
 step fresh uniform actions in [-1, 1] (the same draws for every action space), the moving
 arm that ``ppo_step_breakdown.py``'s "env alone" phase times. ``--compare-action-spaces N``
 times every action space of the experiment at N worlds with both, which is what splits an
-action space's own cost from the cost of moving the arm. The raw ceiling always keeps the
+action space's own cost from the cost of moving the arm; ``--repeats R`` times each pair R
+times in alternating order and reports the median with the fastest and slowest round (one
+40-step round on 2026-12-21 was too noisy to split a few ms: docs/measurements.md). The raw ceiling always keeps the
 reset's controls (an arm at rest), so with ``--actions uniform`` its fraction also holds
 the cost of moving the arm.
 """
@@ -108,6 +110,40 @@ def testspeed(xml: str, nenv: int, nstep: int, render: bool, timeout: float = 24
     return {"steps_per_s": float(m.group(1).replace(",", "")) if m else None, "tail": out[-600:] if not m else ""}
 
 
+def compare_order(spaces: list[str], repeats: int) -> list[tuple[int, str, str]]:
+    """The (round, action space, actions) timings of ``--compare-action-spaces``: every space
+    with zero and with uniform actions, ``repeats`` rounds, each odd round in reverse order,
+    so that whatever drifts during a run (clocks, a neighbour on the card) does not always
+    fall on the same space or the same kind of actions."""
+    if repeats < 1:
+        raise ValueError(f"--repeats: must be at least 1, got {repeats}")
+    one = [(a, kind) for a in spaces for kind in ("zero", "uniform")]
+    return [(r, a, kind) for r in range(repeats) for a, kind in (one if r % 2 == 0 else one[::-1])]
+
+
+def summarize_per_space(timings: list[dict]) -> list[dict]:
+    """One row per (action space, actions) from the rounds' timings: the median ms per step
+    (and its env steps/s), the fastest and slowest round, and ``added_ms_vs_fastest``, the
+    median over the fastest space's median with the same kind of actions."""
+    import statistics
+
+    rows = []
+    for key in dict.fromkeys((t["action_space"], t["actions"]) for t in timings):
+        mine = [t for t in timings if (t["action_space"], t["actions"]) == key]
+        ms = [t["ms_per_step"] for t in mine]
+        med = statistics.median(ms)
+        rows.append({"action_space": key[0], "worlds": mine[0]["worlds"], "actions": key[1], "repeats": len(ms),
+                     "env_steps_per_s": 1e3 * mine[0]["worlds"] / med, "ms_per_step": med,
+                     "ms_per_step_min": min(ms), "ms_per_step_max": max(ms), "rounds_ms": ms})
+    for kind in ("zero", "uniform"):  # compared within one kind of actions only
+        same = [r for r in rows if r["actions"] == kind]
+        if same:
+            base = min(r["ms_per_step"] for r in same)
+            for r in same:
+                r["added_ms_vs_fastest"] = r["ms_per_step"] - base
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--worlds", type=int, nargs="+", default=[256, 1024, 4096])
@@ -119,6 +155,9 @@ def main(argv=None):
     ap.add_argument("--compare-action-spaces", type=int, default=0, metavar="N",
                     help="Also time the env step (with render) of every action space of the experiment at N worlds, "
                          "with zero and with uniform actions.")
+    ap.add_argument("--repeats", type=int, default=1, metavar="R",
+                    help="Time each (action space, actions) pair of --compare-action-spaces R times, the order "
+                         "reversed every other round so that no space always runs first; the table gives the median.")
     ap.add_argument("--actions", choices=["zero", "uniform"], default="zero",
                     help="Actions of the main table's env steps (zero: the arm at rest; uniform: a moving arm).")
     args = ap.parse_args(argv)
@@ -160,21 +199,19 @@ def main(argv=None):
     per_space = []
     if args.compare_action_spaces:
         n = args.compare_action_spaces
+        envs, starts = {}, {}
         for a in [x.kind for x in cfg.action_spaces]:
-            env = MJXEnv(make_env_spec(cfg, a), n, render=True)
-            st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
-            for kind in ("zero", "uniform"):
-                act = make_actions(kind, n, env.action_size, args.steps)
-                dt = timed(env._step_jit, st, act, args.steps)
-                per_space.append({"action_space": a, "worlds": n, "actions": kind,
-                                  "env_steps_per_s": n * args.steps / dt, "ms_per_step": 1e3 * dt / args.steps})
-                print(table(per_space[-1:], list(per_space[-1])), flush=True)
-            del env, st
-        for kind in ("zero", "uniform"):  # compared within one kind of actions only
-            same = [r for r in per_space if r["actions"] == kind]
-            base = min(r["ms_per_step"] for r in same)
-            for r in same:
-                r["added_ms_vs_fastest"] = r["ms_per_step"] - base
+            envs[a] = MJXEnv(make_env_spec(cfg, a), n, render=True)
+            starts[a] = envs[a]._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
+        for rep, a, kind in compare_order(list(envs), args.repeats):
+            env = envs[a]
+            act = make_actions(kind, n, env.action_size, args.steps)
+            dt = timed(env._step_jit, starts[a], act, args.steps)
+            per_space.append({"action_space": a, "worlds": n, "actions": kind, "repeat": rep,
+                              "env_steps_per_s": n * args.steps / dt, "ms_per_step": 1e3 * dt / args.steps})
+            print(table(per_space[-1:], list(per_space[-1])), flush=True)
+        del envs, starts
+        per_space = summarize_per_space(per_space)
     from actionbench.core.provenance import git_sha, package_versions
 
     payload = {"device": device_name(), "git_sha": git_sha(), "packages": package_versions(), "per_action_space": per_space, "experiment": args.experiment, "action_space": args.action_space, "steps": args.steps,
@@ -184,7 +221,7 @@ def main(argv=None):
     print(table(rows, cols))
     if per_space:
         print("\n## cost of each action space (env step with render)\n")
-        print(table(per_space, ["action_space", "worlds", "actions", "env_steps_per_s", "ms_per_step", "added_ms_vs_fastest"]))
+        print(table(per_space, ["action_space", "worlds", "actions", "repeats", "env_steps_per_s", "ms_per_step", "ms_per_step_min", "ms_per_step_max", "added_ms_vs_fastest"]))
     print("saved", save("env_throughput", payload))
 
 

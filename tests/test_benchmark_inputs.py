@@ -61,6 +61,31 @@ def test_timed_feeds_each_step_its_own_action(env_throughput):
     assert len(seen) == 4 and all(a is actions[0] for a in seen)
 
 
+def test_compare_order_alternates_so_no_space_always_runs_first(env_throughput):
+    order = env_throughput.compare_order(["a", "b"], repeats=3)
+    assert len(order) == 3 * 2 * 2  # every (space, actions) pair once a round
+    rounds = [[(s, k) for r, s, k in order if r == i] for i in range(3)]
+    assert rounds[0] == [("a", "zero"), ("a", "uniform"), ("b", "zero"), ("b", "uniform")]
+    assert rounds[1] == rounds[0][::-1] and rounds[2] == rounds[0]
+    with pytest.raises(ValueError, match="--repeats"):
+        env_throughput.compare_order(["a"], repeats=0)
+
+
+def test_per_space_summary_takes_the_median_and_compares_within_one_kind(env_throughput):
+    t = [{"action_space": s, "worlds": 100, "actions": k, "ms_per_step": ms}
+         for s, k, ms in [("v", "zero", 10.0), ("v", "zero", 30.0), ("v", "zero", 11.0),
+                          ("dx", "zero", 12.0), ("dx", "zero", 13.0), ("dx", "zero", 14.0),
+                          ("v", "uniform", 20.0), ("dx", "uniform", 18.0)]]
+    rows = {(r["action_space"], r["actions"]): r for r in env_throughput.summarize_per_space(t)}
+    v, dx = rows[("v", "zero")], rows[("dx", "zero")]
+    assert (v["ms_per_step"], v["ms_per_step_min"], v["ms_per_step_max"], v["repeats"]) == (11.0, 10.0, 30.0, 3)
+    assert v["env_steps_per_s"] == pytest.approx(100 / 11e-3)  # from the median, not the mean
+    assert v["added_ms_vs_fastest"] == 0 and dx["added_ms_vs_fastest"] == pytest.approx(2.0)
+    # uniform is compared with uniform only: dx is the fastest there
+    assert rows[("dx", "uniform")]["added_ms_vs_fastest"] == 0
+    assert rows[("v", "uniform")]["added_ms_vs_fastest"] == pytest.approx(2.0)
+
+
 @pytest.fixture(scope="module")
 def ablation():
     return _load("transfer_gap_ablation")
