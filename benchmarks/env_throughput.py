@@ -15,9 +15,9 @@ arm that ``ppo_step_breakdown.py``'s "env alone" phase times. ``--compare-action
 times every action space of the experiment at N worlds with both, which is what splits an
 action space's own cost from the cost of moving the arm; ``--repeats R`` times each pair R
 times in alternating order and reports the median with the fastest and slowest round (one
-40-step round on 2026-12-21 was too noisy to split a few ms: docs/measurements.md). The raw ceiling always keeps the
-reset's controls (an arm at rest), so with ``--actions uniform`` its fraction also holds
-the cost of moving the arm.
+40-step round on 2026-12-21 was too noisy to split a few ms: docs/measurements.md). The raw
+ceiling always keeps the reset's controls (an arm at rest), so with ``--actions uniform`` its
+fraction also holds the cost of moving the arm.
 """
 
 from __future__ import annotations
@@ -161,6 +161,8 @@ def main(argv=None):
     ap.add_argument("--actions", choices=["zero", "uniform"], default="zero",
                     help="Actions of the main table's env steps (zero: the arm at rest; uniform: a moving arm).")
     args = ap.parse_args(argv)
+    if args.repeats < 1:  # before any env is built: a bad value costs nothing
+        ap.error(f"--repeats: must be at least 1, got {args.repeats}")
 
     import jax
 
@@ -199,11 +201,13 @@ def main(argv=None):
     per_space = []
     if args.compare_action_spaces:
         n = args.compare_action_spaces
+        spaces = [x.kind for x in cfg.action_spaces]
+        order = compare_order(spaces, args.repeats)
         envs, starts = {}, {}
-        for a in [x.kind for x in cfg.action_spaces]:
+        for a in spaces:
             envs[a] = MJXEnv(make_env_spec(cfg, a), n, render=True)
             starts[a] = envs[a]._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
-        for rep, a, kind in compare_order(list(envs), args.repeats):
+        for rep, a, kind in order:
             env = envs[a]
             act = make_actions(kind, n, env.action_size, args.steps)
             dt = timed(env._step_jit, starts[a], act, args.steps)
