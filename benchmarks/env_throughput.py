@@ -32,13 +32,19 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import device_name, save, table  # noqa: E402
 
 
+def per_step(action, steps):
+    """``action`` as :func:`make_actions` gives it (one array, or a list of ``steps + 1``),
+    as the list of ``steps + 1`` actions fed one per call, the warm-up's first."""
+    return action if isinstance(action, list) else [action] * (steps + 1)
+
+
 def timed(fn, state, action, steps):
     """Seconds for ``steps`` calls of ``fn(state, action)`` after one warm-up call.
     ``action`` is one array (every step the same) or a list of ``steps + 1`` arrays (the
     first for the warm-up), already on the device so that no transfer is timed."""
     import jax
 
-    actions = action if isinstance(action, list) else [action] * (steps + 1)
+    actions = per_step(action, steps)
     st = fn(state, actions[0])  # compile / warm up
     jax.block_until_ready(st)
     t = time.perf_counter()
@@ -161,8 +167,6 @@ def main(argv=None):
     ap.add_argument("--actions", choices=["zero", "uniform"], default="zero",
                     help="Actions of the main table's env steps (zero: the arm at rest; uniform: a moving arm).")
     args = ap.parse_args(argv)
-    if args.repeats < 1:  # before any env is built: a bad value costs nothing
-        ap.error(f"--repeats: must be at least 1, got {args.repeats}")
 
     import jax
 
@@ -171,6 +175,11 @@ def main(argv=None):
     from actionbench.plugins.backends.mjx_env import MJXEnv
 
     cfg, _ = load_experiment(args.experiment)
+    spaces = [x.kind for x in cfg.action_spaces]
+    try:  # before any env is built: a bad --repeats costs nothing
+        order = compare_order(spaces, args.repeats)
+    except ValueError as e:
+        ap.error(str(e))
     spec = make_env_spec(cfg, args.action_space)
     rows = []
     for n in args.worlds:
@@ -201,8 +210,6 @@ def main(argv=None):
     per_space = []
     if args.compare_action_spaces:
         n = args.compare_action_spaces
-        spaces = [x.kind for x in cfg.action_spaces]
-        order = compare_order(spaces, args.repeats)
         envs, starts = {}, {}
         for a in spaces:
             envs[a] = MJXEnv(make_env_spec(cfg, a), n, render=True)

@@ -6,13 +6,14 @@
 Why: ``env_throughput.py --compare-action-spaces`` times the env step of each action space,
 and the time of MJX-Warp's kernels depends on the state (contacts, constraint rows, solver
 iterations), while the action spaces' own code (``plugins/action_spaces/``: closed-form IK,
-no loops or control flow that depends on values) costs the same for any action. So a timing difference
-between two spaces with the *same* physics work is the action space's compute or noise.
+no loops or control flow that depends on values) costs the same for any action. So a timing
+difference between two spaces with the *same* physics work is the action space's compute or noise.
 This probe counts that work on the same env (``MJXEnv``, the experiment's randomizers,
 seed 0's worlds): after each env step, the solver iterations and constraint rows of its last
 physics substep and the contacts, and how far the final ``qpos`` (arm, fingers, cuboid)
 is from joint velocity's under the same kind of actions. CPU is enough (about 2.5 min with
-the compiles on 2 cores). Prints a table and saves ``benchmarks/results/physics_work_probe-<device>.json``. Never asserts.
+the compiles on 2 cores). Prints a table and saves
+``benchmarks/results/physics_work_probe-<device>.json``. Never asserts.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).parent))
 
 from _common import device_name, save, table  # noqa: E402
-from env_throughput import make_actions  # noqa: E402
+from env_throughput import make_actions, per_step  # noqa: E402
 
 
 def probe(env, actions, steps: int) -> dict:
@@ -34,7 +35,7 @@ def probe(env, actions, steps: int) -> dict:
     import jax
     import numpy as np
 
-    acts = actions if isinstance(actions, list) else [actions] * (steps + 1)
+    acts = per_step(actions, steps)
     st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), env.num_worlds))
     niter, nefc, nacon = [], [], []
     for i in range(steps):
@@ -85,8 +86,8 @@ def main(argv=None):
     payload = {"device": device_name(), "git_sha": git_sha(), "packages": package_versions(),
                "experiment": args.experiment, "worlds": args.worlds, "steps": args.steps, "rows": rows,
                "note": "per env step: the last physics substep's solver iterations and constraint rows (nefc), "
-                       "contacts per world; qpos diff = the final joint positions against the reference space's "
-                       "with the same kind of actions"}
+                       "contacts per world; qpos diff = the final qpos (arm, fingers, cuboid) against the reference "
+                       "space's with the same kind of actions"}
     print(f"\n# physics work per env step on {payload['device']} ({args.worlds} worlds, {args.steps} steps)\n")
     print(table(rows, cols))
     print("saved", save("physics_work_probe", payload))
