@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import functools
+import json
 import os
 import signal
 import subprocess
@@ -867,7 +868,12 @@ def test_resume_after_sigkill_is_bit_identical(reference_run, tmp_path):
     r = _train_in_process(out)  # the same command again: resumes
     assert r["resumed_from"] == killed_at.name and r["done"] and (run / "DONE").exists()
     a, _ = read_npz(latest_checkpoint(Path(reference_run["run_dir"]) / "checkpoints"))
-    b, _ = read_npz(latest_checkpoint(run / "checkpoints"))
+    b, meta = read_npz(latest_checkpoint(run / "checkpoints"))
+    # the manifest and the checkpoint name both processes, each from the env step it began at
+    segments = json.loads((run / "manifest.json").read_text())["segments"]
+    killed_steps = int(killed_at.stem.split("_")[2])
+    assert [s["from_env_step"] for s in segments] == [0, killed_steps] and meta["segments"] == segments
+    assert all(s["card"] == r["card"] for s in segments)
     assert sorted(a) == sorted(b)
     diff = [k for k in a if not np.array_equal(a[k], b[k])]
     assert not diff, f"{len(diff)} leaves differ, e.g. {diff[:3]}"

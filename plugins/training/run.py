@@ -32,7 +32,7 @@ import numpy as np
 
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ConfigError
-from actionbench.core.provenance import atomic_write_json, atomic_write_text, manifest
+from actionbench.core.provenance import atomic_write_json, atomic_write_text, git_sha, manifest
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir
 
 _TRAINERS: dict[tuple, Any] = {}
@@ -283,11 +283,17 @@ class _RunRecord:
         self.rows: list[dict] = []
         self.wall_prev = 0.0
         self.resumed_from = None
+        # One entry per process that trained this run (a run cut by a time limit or a lost machine
+        # resumes elsewhere): which card and commit trained it from which env step on, so a manifest
+        # never credits the whole run to the card of its last stretch.
+        self.segments: list[dict] = []
         if start is not None:
             self.state, meta = load_train_state(start, self.state)
             self.rows = list(meta.get("rows", []))
             self.wall_prev = float(meta.get("wall_s", 0.0))
             self.resumed_from = start.name
+            self.segments = list(meta.get("segments") or [{"from_env_step": 0, "card": None, "git_sha": None,
+                                                             "note": "checkpoint written before segments were kept"}])
         thash = training_hash(cfg, action_space)
         self.base_meta = {
             "experiment": cfg.id, "config_hash": config_hash(cfg), "training_hash": thash, "task": cfg.task.kind,
@@ -296,13 +302,14 @@ class _RunRecord:
         c = cfg.ppo
         self.cfg_path = cfg_path
         self.card = card_name()
+        self.segments.append({"from_env_step": int(self.state.env_steps), "card": self.card, "git_sha": git_sha()})
         self.run_info = {
             "action_space": action_space, "seed": self.seed, "seeds": [self.seed], "card": self.card,
             "num_devices": trainer.num_devices, "num_envs": c.num_envs, "num_eval_envs": c.num_eval_envs,
             "env_steps_per_training_step": trainer.env_step_per_training_step,
             "training_steps_per_epoch": trainer.steps_per_epoch, "epochs": trainer.num_epochs,
             "total_env_steps": trainer.total_env_steps, "resumed_from": self.resumed_from, "training_hash": thash,
-            "network": trainer.netcfg,
+            "network": trainer.netcfg, "segments": self.segments,
         }
         if len(seed_batch) > 1:  # trained together with these seeds, their worlds in one env
             self.run_info["seed_batch"] = [int(s) for s in seed_batch]
@@ -329,7 +336,8 @@ class _RunRecord:
         if e == self.saved:
             return
         if force or e % self.cfg.ppo.checkpoint_every == 0 or e >= self.trainer.num_epochs:
-            save_train_state(self.ckpt_dir, self.state, {**self.base_meta, "rows": self.rows, "wall_s": wall_s})
+            save_train_state(self.ckpt_dir, self.state, {**self.base_meta, "rows": self.rows, "wall_s": wall_s,
+                                                             "segments": self.segments})
             self.saved = e
 
     def finish(self, wall_s: float) -> str:
