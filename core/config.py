@@ -416,19 +416,25 @@ def _field_type(tp, name, value=None):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("ppo", "conv1_space_to_depth"): False,
-                                            ("ppo", "encoder_fusion"): "none"}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("task", "eval_guided_reset_prob"): 0.0}
 
 #: fields that choose how a result is computed, not what it is (bit-identical either way,
 #: tested): never part of a hash, so switching one neither changes a config's hash nor stops
 #: a run from resuming; in-process caches of compiled functions key on them (result_neutral)
 RESULT_NEUTRAL_FIELDS: tuple[tuple[str, ...], ...] = (("ppo", "pixel_shift"),)
 
+#: exact rewrites of the paper's networks: the same function up to the order of the float
+#: sums (tests/test_training.py checks each against brax's networks), so they say how a run
+#: is computed, not what it trains; never part of a hash (a run may switch them and resume),
+#: recorded in each run's manifest (``network``); compiled-trainer caches key on them
+EXACT_REWRITE_FIELDS: tuple[tuple[str, ...], ...] = (("ppo", "conv1_space_to_depth"), ("ppo", "encoder_fusion"))
+
 
 def result_neutral(cfg: BaseModel) -> tuple:
-    """The values of :data:`RESULT_NEUTRAL_FIELDS` in ``cfg`` (None where absent)."""
+    """The values of :data:`RESULT_NEUTRAL_FIELDS` and :data:`EXACT_REWRITE_FIELDS` in
+    ``cfg`` (None where absent): what builds other functions without changing a hash."""
     out = []
-    for path in RESULT_NEUTRAL_FIELDS:
+    for path in RESULT_NEUTRAL_FIELDS + EXACT_REWRITE_FIELDS:
         node: Any = cfg
         for key in path:
             node = getattr(node, key, None)
@@ -438,7 +444,7 @@ def result_neutral(cfg: BaseModel) -> tuple:
 
 def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
     """``cfg.model_dump(mode="json")`` without the :data:`LATER_FIELDS` that hold their default
-    and without the :data:`RESULT_NEUTRAL_FIELDS`."""
+    and without the :data:`RESULT_NEUTRAL_FIELDS` and :data:`EXACT_REWRITE_FIELDS`."""
     data = cfg.model_dump(mode="json")
 
     def parent(path):  # the dict that holds path[-1], or None
@@ -447,7 +453,7 @@ def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
             node = node.get(key) if isinstance(node, dict) else None
         return node if isinstance(node, dict) else None
 
-    for path in RESULT_NEUTRAL_FIELDS:
+    for path in RESULT_NEUTRAL_FIELDS + EXACT_REWRITE_FIELDS:
         if (node := parent(path)) is not None:
             node.pop(path[-1], None)
     for path, default in LATER_FIELDS.items():

@@ -89,12 +89,22 @@ class Task(abc.ABC):
     reset_uniforms: ClassVar[int]
     #: names of per-step metric flags/values returned by :meth:`step`.
     metric_names: ClassVar[tuple[str, ...]]
+    #: bumped when the task's reward, success or termination changes meaning for the same
+    #: params; part of a training run's hash (``plugins/training/run.py``) when non-zero, so
+    #: a checkpoint trained under an older rule never resumes under a newer one
+    revision: ClassVar[int] = 0
 
     def __init__(self, params: TaskParams):
         self.params = params
 
     def episode_steps(self, ctrl_dt: float) -> int:
         return int(round(self.params.episode_seconds / ctrl_dt))
+
+    def for_evaluation(self) -> "Task":
+        """The task as evaluations run it: the same reward and success, with the start
+        distribution an evaluation measures (pick: no guided starts unless the config asks
+        for them). Training-only helpers of the start distribution belong here."""
+        return self
 
     @abc.abstractmethod
     def scene(self) -> list[ET.Element]:

@@ -38,7 +38,15 @@ class PandaPickCuboidParams(TaskParams):
     ee_z: tuple[float, float] = Field((0.195, 0.205), description="Start TCP z range [m].")
     box_dx: tuple[float, float] = Field((-0.05, 0.05), description="Cuboid x offset from the start TCP x [m].")
     box_y: tuple[float, float] = Field((-0.1, 0.1), description="Cuboid start y [m].")
-    guided_reset_prob: float = Field(0.05, ge=0, le=1, description="Probability of starting with the cuboid already grasped.")
+    guided_reset_prob: float = Field(
+        0.05, ge=0, le=1,
+        description="Training: probability of starting with the cuboid already grasped (the reference's guided "
+        "exploration). A guided episode earns the success reward and ends on success, as a free one does; the "
+        "logged success metric leaves it out and counts it as `guided_start`.")
+    eval_guided_reset_prob: float = Field(
+        0.0, ge=0, le=1,
+        description="Evaluation (the trainer's periodic evaluations, the sim backend): probability of a guided "
+        "start. 0 (default): evaluations measure the task from free starts only.")
     w_gripper_box: float = 4.0
     w_box_target: float = 8.0
     w_no_floor_collision: float = 0.25
@@ -57,6 +65,15 @@ class PandaPickCuboid(Task):
     has_gripper = True
     reset_uniforms = 6
     metric_names = ("reward_gripper_box", "reward_box_target", "reward_no_floor", "lifted")
+    #: 1: a guided start earns the success reward and ends on success (the reference's
+    #: rule); 0 denied both, so a guided episode could only fail
+    revision = 1
+
+    def for_evaluation(self):
+        p = self.params
+        if p.eval_guided_reset_prob == p.guided_reset_prob:
+            return self
+        return type(self)(p.model_copy(update={"guided_reset_prob": p.eval_guided_reset_prob}))
 
     def scene(self):
         return [*floor_and_light(), cuboid("box", BOX_HALF, (0.57, 0.0, BOX_HALF[2])), *robot_contact_sensors("box")]
@@ -109,9 +126,12 @@ class PandaPickCuboid(Task):
         return reward, PickInfo(best, reached, xp.zeros_like(info.first)), metrics
 
     def success(self, scene, reset):
+        """The cuboid's height in the success band, guided start or not: the success reward
+        and the termination read this, as in the reference (a guided start exists to show
+        the policy the terminal reward). Backends log guided episodes apart
+        (``guided_start``), so the success metric stays the task's from free starts."""
         xp = namespace(scene.box_pos)
-        ok = xp.abs(scene.box_pos[..., 2] - self.params.target_height) < self.params.success_threshold
-        return ok & xp.logical_not(reset.guided)
+        return xp.abs(scene.box_pos[..., 2] - self.params.target_height) < self.params.success_threshold
 
     def failed(self, scene):
         return out_of_bounds(scene.box_pos)

@@ -106,6 +106,33 @@ def test_ingest_replaces_records_keeps_the_old_ones_ships_and_parks_unfinished_r
     assert any(line.startswith("next: actionbench report fig-pick-sim") for line in lines)
 
 
+def test_pack_splits_a_batch_of_checkpoints_into_returnable_parts_and_ingest_joins_them(tmp_path):
+    """Ten seeds' checkpoints (5.6 MB each) do not fit one 16 MiB file: pack.sh puts the small
+    files in results-TAG.tar.gz and the unfinished runs' newest checkpoints in 15 MiB parts;
+    ingest.py finds the parts beside the tarball and parks every checkpoint in .resume/."""
+    res, out, repo = tmp_path / "res", tmp_path / "out", tmp_path / "repo"
+    blobs = {}
+    for seed in range(4):
+        run = _run_dir(tmp_path / f"s{seed}", "joint_velocity", 3_000_000, False)
+        (res / "fig-pick-sim" / "train" / "joint_velocity").mkdir(parents=True, exist_ok=True)
+        run = run.rename(res / "fig-pick-sim" / "train" / "joint_velocity" / f"seed{seed}")
+        blobs[seed] = os.urandom(6 * 2**20)  # incompressible, like float32 weights
+        (run / "checkpoints" / "ckpt_0002.npz").write_bytes(blobs[seed])  # the newest one is packed
+    _run_dir(res, "ee_pose_increment", 15_000_000, True)
+    r = subprocess.run(["bash", "-c", f"source {ROOT}/benchmarks/gpu/pack.sh && pack_results {res} fig-pick-sim"],
+                       capture_output=True, text=True, env={**os.environ, "OUT": str(out)}, timeout=60)
+    assert r.returncode == 0, r.stderr
+    parts = sorted(out.glob("resume-fig-pick-sim.tar.part-*"))
+    assert len(parts) == 2 and all(p.stat().st_size <= 15 * 2**20 for p in parts)
+    assert (out / "results-fig-pick-sim.tar.gz").stat().st_size < 2**20
+    lines = _ingest_module().ingest(out / "results-fig-pick-sim.tar.gz", "short", ship=False, force=False, repo=repo,
+                                    today="2026-12-22")
+    for seed, blob in blobs.items():
+        parked = repo / ".resume" / "fig-pick-sim" / "fig-pick-sim" / "train" / "joint_velocity" / f"seed{seed}"
+        assert (parked / "checkpoints" / "ckpt_0002.npz").read_bytes() == blob
+    assert sum(line.startswith("unfinished") for line in lines) == 4
+
+
 def test_ingest_refuses_a_shorter_run_and_changes_nothing(tmp_path):
     ingest = _ingest_module().ingest
     repo, res = tmp_path / "repo", tmp_path / "res"
@@ -209,5 +236,6 @@ def test_background_job_killed_without_status_is_reported_and_its_results_still_
     time.sleep(0.5)
     r = _bg("wait", "5", str(res), "exp", bg=bg, out=tmp_path / "out1")
     assert r.returncode == 1 and "gone" in r.stderr
-    with tarfile.open(tmp_path / "out1" / "results-exp.tar.gz") as tf:
+    assert (tmp_path / "out1" / "results-exp.tar.gz").is_file()
+    with tarfile.open(tmp_path / "out1" / "resume-exp.tar.part-00") as tf:  # one part: a tar of its own
         assert "./exp/train/dq/seed0/checkpoints/ckpt_0001.npz" in tf.getnames()

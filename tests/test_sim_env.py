@@ -234,6 +234,34 @@ def test_wrong_action_shape_names_the_action_space(env):
         env.step(st, jnp.zeros((2, 7)))
 
 
+def test_guided_episode_at_the_target_is_rewarded_ends_and_is_counted_apart(env):
+    """Hand-built: two worlds, the cuboid released at the target height beside the hand,
+    world 0 a guided episode, world 1 a free one. Both get the success term of the reward
+    and end on success (the reference's rule); the success metric counts only the free
+    one, the guided one is counted as a guided start."""
+    import jax
+    import jax.numpy as jnp
+
+    st = env._reset_jit(jax.random.split(jax.random.PRNGKey(3), 2))
+    info = dict(st.info)
+    reset = info["reset"]._replace(guided=jnp.array([True, False]))
+    task_info = info["task"]._replace(first=jnp.zeros(2, bool), best=jnp.zeros(2))
+    info.update(reset=reset, task=task_info, steps=jnp.zeros(2, jnp.int32))
+    d = st.pipeline_state
+    b = env.ids["qpos_box"]
+    tcp = np.asarray(env._scene(d).tcp_pos)
+    box = np.stack([tcp[:, 0], tcp[:, 1] + 0.25, np.full(2, 0.2)], -1)  # clear of the hand
+    st = st.replace(pipeline_state=d.replace(qpos=d.qpos.at[:, b:b + 3].set(jnp.asarray(box, d.qpos.dtype))), info=info)
+    out = env._step_jit(st, jnp.zeros((2, env.action_size)))
+    m = {k: np.asarray(v) for k, v in out.metrics.items()}
+    assert np.asarray(out.done).tolist() == [1.0, 1.0]
+    assert m["success"].tolist() == [0.0, 1.0] and m["guided_start"].tolist() == [1.0, 0.0]
+    p = env.spec.task.params
+    shaped = (p.w_gripper_box * m["reward_gripper_box"] + p.w_box_target * m["reward_box_target"]
+              + p.w_no_floor_collision * m["reward_no_floor"] + p.w_lifted * m["lifted"])
+    np.testing.assert_allclose(np.asarray(out.reward) - shaped, [p.w_success, p.w_success], rtol=1e-4)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("experiment", ["fig-pick-sim", "fig-push-sim"])
 def test_auto_reset_start_pose_equals_full_forward(env_factory, experiment):

@@ -58,9 +58,28 @@ def test_pick_success_band(z, ok):
     assert bool(task.success(scene(box_pos=[0.57, 0, z]), RESET)) is ok
 
 
-def test_guided_reset_never_counts_as_success():
+@pytest.mark.parametrize("guided", [True, False])
+def test_guided_start_at_the_target_earns_the_success_reward(guided):
+    """The reference's rule: a guided start's reward and termination use the raw success
+    (reference-code-facts §5.1, 'Guided exploration'). Hand-built: the gripper on the
+    cuboid, the cuboid at the target; the reward is the whole weighted sum g over the
+    previous best 0, the success term (2.0) included, guided or not."""
     task = PandaPickCuboid(PandaPickCuboidParams())
-    assert not bool(task.success(scene(box_pos=[0.57, 0, 0.2]), RESET._replace(guided=np.array(True))))
+    reset = RESET._replace(guided=np.array(guided), target_pos=np.array([0.57, 0.0, 0.2]))
+    s = scene(box_pos=[0.57, 0.0, 0.2], gripper_pos=[0.57, 0.0, 0.2])
+    assert bool(task.success(s, reset))
+    info = task.init_info(s)._replace(first=np.array(False), reached=np.array(True))
+    r, _, _ = task.step(s, info, reset)
+    assert float(r) == pytest.approx(4 + 8 + 0.25 + 0.5 + 2.0, rel=1e-6)
+
+
+def test_evaluation_task_draws_no_guided_start():
+    task = PandaPickCuboid(PandaPickCuboidParams())
+    u = np.random.default_rng(0).random((4096, task.reset_uniforms))
+    assert 150 < int(np.sum(task.sample_reset(u).guided)) < 260  # training: p = 0.05
+    assert not np.any(task.for_evaluation().sample_reset(u).guided)
+    asked = PandaPickCuboid(PandaPickCuboidParams(eval_guided_reset_prob=0.5)).for_evaluation()
+    assert 1900 < int(np.sum(asked.sample_reset(u).guided)) < 2200
 
 
 def test_pick_floor_penalty_and_failed():

@@ -590,6 +590,23 @@ def test_another_seed_reuses_the_compiled_trainer(reference_run, tmp_path):
 
 
 @pytest.mark.slow
+def test_trainer_evaluation_env_draws_no_guided_start(reference_run):
+    """Evaluations measure the task from free starts (pick's eval_guided_reset_prob = 0),
+    while the training env keeps the reference's 5 % guided starts."""
+    import jax
+
+    from actionbench.plugins.training.run import get_trainer, resolve_train_config
+
+    cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    trainer = get_trainer(cfg, ACTION_SPACE)
+    keys = jax.random.split(jax.random.PRNGKey(5), 4096)
+    train_guided = np.asarray(jax.jit(trainer.env.unwrapped._reset_fields)(keys)[0].guided)
+    eval_guided = np.asarray(jax.jit(trainer.eval_env._reset_fields)(keys)[0].guided)
+    assert 150 < int(train_guided.sum()) < 260
+    assert int(eval_guided.sum()) == 0
+
+
+@pytest.mark.slow
 def test_resume_refuses_other_settings(reference_run, tmp_path):
     import shutil
 
@@ -769,11 +786,17 @@ def test_hashes_are_stable_across_added_fields():
     bf16 = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "conv_dtype": "bfloat16"}}, "bf16")
     assert training_hash(bf16, m["action_space"]) != m["training_hash"]
     assert config_hash(bf16) != m["config_hash"]
-    # likewise ppo.encoder_fusion (added 2026-12-14): "none" is the recorded run, a fusion is not
-    for fusion, same in (("none", True), ("grouped", False), ("block_diagonal", False)):
-        f = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "encoder_fusion": fusion}}, fusion)
-        assert (training_hash(f, m["action_space"]) == m["training_hash"]) is same, fusion
-        assert (config_hash(f) == m["config_hash"]) is same, fusion
+    # the exact rewrites (ppo.encoder_fusion, ppo.conv1_space_to_depth: the paper's function
+    # up to the order of the sums) say how, not what: every choice keeps the recorded hashes
+    from actionbench.plugins.training.run import _trainer_key
+
+    for field, value in (("encoder_fusion", "none"), ("encoder_fusion", "grouped"), ("encoder_fusion", "block_diagonal"),
+                         ("conv1_space_to_depth", True), ("conv1_space_to_depth", False)):
+        f = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], field: value}}, f"{field}={value}")
+        assert training_hash(f, m["action_space"]) == m["training_hash"], (field, value)
+        assert config_hash(f) == m["config_hash"], (field, value)
+        if getattr(cfg.ppo, field) != value:  # ... yet they build other functions
+            assert _trainer_key(f, m["action_space"]) != _trainer_key(cfg, m["action_space"]), (field, value)
     # result-neutral fields (ppo.pixel_shift: the same images either way) never enter a hash
     assert "pixel_shift" not in m["config"]["ppo"]
     for how in ("gather", "brax"):
@@ -781,8 +804,6 @@ def test_hashes_are_stable_across_added_fields():
         assert config_hash(other) == m["config_hash"]
         assert training_hash(other, m["action_space"]) == m["training_hash"]
     # ... but the compiled-trainer cache tells them apart (they build different functions)
-    from actionbench.plugins.training.run import _trainer_key
-
     a = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": "brax"}}, "brax")
     assert _trainer_key(a, m["action_space"]) != _trainer_key(cfg, m["action_space"])
     # a run recorded with brax's shift (2026-12-14, when that was the default) keeps its hashes
@@ -791,7 +812,11 @@ def test_hashes_are_stable_across_added_fields():
     assert r["config"]["ppo"]["pixel_shift"] == "brax"
     rcfg = validate_dict(r["config"], str(rec))
     assert rcfg.ppo.pixel_shift == "brax"
-    assert (config_hash(rcfg), training_hash(rcfg, r["action_space"])) == (r["config_hash"], r["training_hash"])
+    assert config_hash(rcfg) == r["config_hash"]
+    # ... and trained under the pick task's revision 0 (a guided start could only fail), so
+    # its checkpoints would not resume under revision 1 (Task.revision enters the training hash)
+    assert "task_revision" not in r
+    assert training_hash(rcfg, r["action_space"]) != r["training_hash"]
 
 
 @pytest.mark.slow

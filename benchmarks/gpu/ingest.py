@@ -7,7 +7,7 @@ For every finished run in the tarball (it has ``DONE``), its record (``manifest.
 the record it replaces moves to ``docs/runs/superseded/<why>-<date>/`` (never deleted: the
 README's history cites them). ``--ship`` also copies seed 0's exported policy to
 ``plugins/policies/shipped/<Task>/<space>.npz``. Unfinished runs (no ``DONE``) go, with the
-checkpoint train.sh packed for them, to ``.resume/<exp>/`` (git-ignored), from where
+checkpoint train.sh packed for them (``resume-<tag>.tar.part-NN`` beside the tarball), to ``.resume/<exp>/`` (git-ignored), from where
 ``RESUME=.resume/<exp> bash benchmarks/gpu/train.sh`` continues them in a later session.
 
 A run that trained fewer env steps than the record it would replace is refused (``--force``
@@ -44,6 +44,12 @@ def runs_in(tree: Path):
         yield exp, space, seed, run, read_manifest(path), train_dir(Path(), exp, space, seed)
 
 
+def resume_parts(tarball: Path) -> list[Path]:
+    """``resume-<tag>.tar.part-NN`` beside ``results-<tag>.tar.gz``, in order (pack.sh)."""
+    tag = tarball.name.removeprefix("results-").removesuffix(".tar.gz")
+    return sorted(tarball.parent.glob(f"resume-{tag}.tar.part-*"))
+
+
 def env_steps(manifest: dict) -> int:
     return int(manifest.get("env_steps") or 0)
 
@@ -56,6 +62,14 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
     with tempfile.TemporaryDirectory() as tmp:
         with tarfile.open(tarball) as tf:
             tf.extractall(tmp, filter="data")
+        parts = resume_parts(tarball)
+        if parts:  # unfinished runs' checkpoints, packed apart by pack.sh in 15 MiB parts
+            with tempfile.TemporaryFile() as joined:
+                for part in parts:
+                    joined.write(part.read_bytes())
+                joined.seek(0)
+                with tarfile.open(fileobj=joined) as tf:
+                    tf.extractall(tmp, filter="data")
         try:
             runs = list(runs_in(Path(tmp)))
         except ResultsError as exc:  # name the tarball's member, not the temporary folder it was unpacked to

@@ -7,21 +7,28 @@ export_run() {  # export_run RUN_DIR: float16 policy of the newest checkpoint ->
   python3 -c "from actionbench.plugins.training.checkpoints import export_policy; print('exported', export_policy('$1', '$1/policy.npz'))" 2>&1 | tail -1
 }
 
-resume_kit() {  # resume_kit RES: the newest checkpoint of each unfinished run (no DONE), 12 MiB at most
+resume_kit() {  # resume_kit RES: the newest checkpoint of each unfinished run (no DONE), 64 MiB at most
   # A run cut by the call's limit resumes from it in a later session (train.sh RESUME=...),
-  # not only on the same warm machine; two paper-size checkpoints (5.6 MB each) fit.
+  # not only on the same warm machine: the checkpoints of a batch of 10 seeds (5.6 MB each) fit.
   local total=0 f sz
   (cd "$1" && for ck in $(find . -type d -name checkpoints | sort); do
     [ -f "$(dirname "$ck")/DONE" ] && continue
     f=$(ls "$ck"/ckpt_*.npz 2>/dev/null | sort | tail -1); [ -n "$f" ] || continue
-    sz=$(stat -c %s "$f"); [ $((total + sz)) -gt 12582912 ] && { echo "resume kit full: not packing $f" >&2; continue; }
+    sz=$(stat -c %s "$f"); [ $((total + sz)) -gt 67108864 ] && { echo "resume kit full: not packing $f" >&2; continue; }
     total=$((total + sz)); echo "$f"
   done)
 }
 
-pack_results() {  # pack_results RES TAG: metrics, manifests, policies, DONE (+ resume kit) -> $OUT/results-TAG.tar.gz
-  mkdir -p "${OUT:-/tmp/out}"
-  (cd "$1" && tar -czf "${OUT:-/tmp/out}/results-$2.tar.gz" $(find . -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE) \
-      $(resume_kit "$1")) \
-    && ls -la "${OUT:-/tmp/out}"
+pack_results() {  # pack_results RES TAG -> $OUT/results-TAG.tar.gz (metrics, manifests, policies, DONE)
+  # and, for unfinished runs, $OUT/resume-TAG.tar.part-NN: their newest checkpoints as one tar
+  # split into 15 MiB parts (a returned file is at most 16 MiB; ingest.py joins them)
+  local out=${OUT:-/tmp/out} kit
+  mkdir -p "$out" && rm -f "$out/resume-$2.tar.part-"*
+  kit=$(resume_kit "$1")
+  (cd "$1" && find . \( -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE \) -print0 \
+     | tar --null -T - -czf "$out/results-$2.tar.gz") || return 1
+  if [ -n "$kit" ]; then
+    (cd "$1" && tar -cf - $kit | split -b 15m -d - "$out/resume-$2.tar.part-") || return 1
+  fi
+  ls -la "$out"
 }

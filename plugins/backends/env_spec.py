@@ -41,6 +41,14 @@ class EnvSpec:
     def episode_steps(self) -> int:
         return self.task.episode_steps(self.cfg.robot.ctrl_dt)
 
+    def for_evaluation(self) -> "EnvSpec":
+        """This spec with the task's evaluation start distribution (``Task.for_evaluation``:
+        pick draws no guided starts by default); the compiled model is shared."""
+        from dataclasses import replace
+
+        task = self.task.for_evaluation()
+        return self if task is self.task else replace(self, task=task)
+
     @property
     def close_threshold(self) -> float:
         g = self.cfg.robot.gripper

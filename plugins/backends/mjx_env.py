@@ -299,7 +299,7 @@ class MJXEnv:
         return State(d, obs, zeros, zeros, self._zero_metrics(q.shape[0]), info)
 
     def metric_names(self):
-        base = ["success", "floor_collision", "cube_collision", "self_collision", "jerk_per_step", "ik_failure",
+        base = ["success", "guided_start", "floor_collision", "cube_collision", "self_collision", "jerk_per_step", "ik_failure",
                 "nan_action", "pushed_distance", "pushed_distance_proxy", "grasped", "physics_diverged"]
         return base + list(self.spec.task.metric_names)
 
@@ -353,8 +353,13 @@ class MJXEnv:
         jerk = M.jerk(scene.qacc, info["prev_qacc"], spec.cfg.robot.ctrl_dt, first)
         grasped = self._grasped(scene)
         in_lower = M.box_in_lower_image(scene.box_pos, scene.cam_pos, scene.cam_rot, self.ids["fovy"])
+        guided = info["reset"].guided
         metrics = {
-            "success": success.astype(jnp.float32),
+            # the task's success from a free start; a guided start (pick's guided exploration)
+            # earns its success reward and ends on success, but is counted apart: 1 on the
+            # first step of each guided episode, so an episode sum is 1 per guided episode
+            "success": (success & ~guided).astype(jnp.float32),
+            "guided_start": (guided & first).astype(jnp.float32),
             "floor_collision": scene.floor_contact.astype(jnp.float32),
             "cube_collision": M.cube_collision(scene.hand_box, scene.left_pad_box, scene.right_pad_box, scene.arm_box).astype(jnp.float32),
             "self_collision": scene.self_contact.astype(jnp.float32),

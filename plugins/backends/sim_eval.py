@@ -33,7 +33,7 @@ def run_sim_episodes(spec, policy, episodes, on_episode, params) -> list[dict]:
     if getattr(policy, "name", "") == "scripted_pick":
         raise ActionbenchError("policy scripted_pick: runs on the twin or real backend (it needs the robot-level interface)")
     n = len(episodes)
-    env = MJXEnv(spec, n, render=True, impl=params.impl, gripper_delay=False)
+    env = MJXEnv(spec.for_evaluation(), n, render=True, impl=params.impl, gripper_delay=False)
     keys = jnp.stack([jax.random.PRNGKey(e.seed) for e in episodes])
     pose = np.array([[e.box_xy[0], e.box_xy[1], e.box_yaw] for e in episodes], np.float32)
     st = jax.jit(env.reset)(keys, pose)

@@ -755,10 +755,15 @@ def summarize_eval(acc: dict, dt: float, steps: int) -> dict:
     """Per-episode aggregates of an evaluation (brax ``Evaluator`` conventions: metric
     sums over the episode, ``*per_step`` metrics divided by the episode length)."""
     length = np.maximum(np.asarray(acc["steps"], np.float64), 1.0)
+    # guided starts (pick's guided exploration, drawn only where the config asks for them
+    # in evaluations) are counted apart: success and episode length are the free starts'
+    guided = np.asarray(acc["metrics"].get("guided_start", np.zeros_like(length)), np.float64) > 0.5
+    free = ~guided if (~guided).any() else np.ones_like(guided)
     out = {
         "eval/episode_reward": float(np.mean(acc["reward"])),
         "eval/episode_reward_std": float(np.std(acc["reward"])),
-        "eval/episode_length": float(np.mean(acc["steps"])),
+        "eval/episode_length": float(np.mean(np.asarray(acc["steps"], np.float64)[free])),
+        "eval/guided_episodes": int(guided.sum()),
         "eval/epoch_eval_time": dt,
         "eval/sps": steps / max(dt, 1e-9),
     }
@@ -768,8 +773,9 @@ def summarize_eval(acc: dict, dt: float, steps: int) -> dict:
             v = v / length
         out[f"eval/episode_{name}"] = float(np.mean(v))
     if "eval/episode_success" in out:
-        out["eval/episode_success"] = float(np.mean(np.minimum(np.asarray(acc["metrics"]["success"]), 1.0)))
-        out["eval/episode_success_std"] = float(np.std(np.minimum(np.asarray(acc["metrics"]["success"]), 1.0)))
+        ok = np.minimum(np.asarray(acc["metrics"]["success"], np.float64), 1.0)[free]
+        out["eval/episode_success"] = float(np.mean(ok))
+        out["eval/episode_success_std"] = float(np.std(ok))
     aliases = {
         "eval/floor_collision": "eval/episode_floor_collision",
         "eval/cube_collision": "eval/episode_cube_collision",

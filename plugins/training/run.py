@@ -33,6 +33,7 @@ import numpy as np
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ConfigError
 from actionbench.core.provenance import atomic_write_json, atomic_write_text, git_sha, manifest
+from actionbench.core.registry import get_registry
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir
 
 _TRAINERS: dict[tuple, Any] = {}
@@ -79,6 +80,10 @@ def training_hash(cfg, action_space: str) -> str:
         "task": full["task"], "robot": full["robot"], "randomizers": full["randomizers"], "ppo": full["ppo"],
         "action_space": find_action_space_params(cfg, action_space).model_dump(mode="json"),
     }
+    # a task whose reward or termination changed meaning (Task.revision) trains other runs
+    revision = get_registry().get("task", cfg.task.kind).revision
+    if revision:
+        blob["task_revision"] = revision
     return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
 
 
@@ -127,7 +132,8 @@ def get_trainer(cfg, action_space: str, seed: int | Sequence[int] = 0):
         c = cfg.ppo
         spec = make_env_spec(cfg, action_space)
         env = MJXEnv(spec, c.num_envs // c.num_devices * len(seeds), dr_keys=[dr_key(s) for s in seeds])
-        eval_env = MJXEnv(spec, c.num_eval_envs, dr_key=eval_keys[0])
+        # evaluations measure the task: no guided starts unless the config asks (Task.for_evaluation)
+        eval_env = MJXEnv(spec.for_evaluation(), c.num_eval_envs, dr_key=eval_keys[0])
         trainer = PPOTrainer(env, eval_env, c, num_seeds=len(seeds))
         trainer.spec = spec
     elif trainer.dr_seeds != seeds:
@@ -310,6 +316,7 @@ class _RunRecord:
             "training_steps_per_epoch": trainer.steps_per_epoch, "epochs": trainer.num_epochs,
             "total_env_steps": trainer.total_env_steps, "resumed_from": self.resumed_from, "training_hash": thash,
             "network": trainer.netcfg, "segments": self.segments,
+            "task_revision": get_registry().get("task", cfg.task.kind).revision,
         }
         if len(seed_batch) > 1:  # trained together with these seeds, their worlds in one env
             self.run_info["seed_batch"] = [int(s) for s in seed_batch]
