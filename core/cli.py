@@ -169,6 +169,21 @@ def reproduce(experiment_id, backend, checkpoints, seeds, out, train_first, epis
     reproduce_command(experiment_id, backend, checkpoints, seeds, out, train_first, episodes)
 
 
+@main.command("final-eval")
+@click.argument("experiment_id")
+@click.option("--action-space", "action_spaces", multiple=True, help="Only these action spaces (repeatable; default: all).")
+@click.option("--policy", type=click.Path(path_type=Path), default=None,
+              help="An exported policy, checkpoint or run folder (default: each action space's shipped policy).")
+@click.option("--seed", type=click.IntRange(min=0), default=None, help="The policy's training seed (default: read from the policy).")
+@click.option("--worlds", type=click.IntRange(min=1), default=None, help="Evaluation worlds per reset key (default: ppo.num_eval_envs, 1024).")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
+def final_eval(experiment_id, action_spaces, policy, seed, worlds, out) -> None:
+    """Final deterministic evaluation of trained policies: their seed's held-out worlds, free starts, two reset keys."""
+    from actionbench.plugins.report.final_eval_table import final_eval_command
+
+    final_eval_command(experiment_id, action_spaces, policy, seed, worlds, out)
+
+
 @main.command()
 @click.argument("experiment_id")
 @click.option("--results", type=click.Path(path_type=Path), default=Path("results"), show_default=True)

@@ -523,6 +523,8 @@ def _read_rows(path):
 
 @pytest.mark.slow
 def test_smoke_training_real_env(reference_run):
+    import json
+
     from actionbench.core.results import METRIC_COLUMNS
     from actionbench.plugins.training.checkpoints import latest_checkpoint, list_checkpoints, load_train_state
     from actionbench.plugins.training.run import get_trainer, resolve_train_config
@@ -530,8 +532,12 @@ def test_smoke_training_real_env(reference_run):
     r = reference_run
     run = Path(r["run_dir"])
     assert r["done"] and not r["skipped"] and r["env_steps"] == STEPS
-    for name in ("metrics.csv", "manifest.json", "DONE", "policy.npz"):
+    for name in ("metrics.csv", "manifest.json", "DONE", "policy.npz", "final_eval.json"):
         assert (run / name).is_file(), name
+    fe = json.loads((run / "final_eval.json").read_text())  # two reset keys, one episode per eval world each
+    assert fe["pooled"]["episodes"] == 2 * NUM_ENVS and fe["pooled"]["guided_starts"] == 0
+    assert [k["episodes"] for k in fe["per_key"]] == [NUM_ENVS, NUM_ENVS] and fe["seed"] == 0
+    assert 0 <= fe["pooled"]["success"]["rate"] <= 1 and fe["pooled"]["metrics"]["episode_length"]["mean"] > 0
     assert list(run.glob("events.out.tfevents.*"))
     rows = _read_rows(run / "metrics.csv")
     assert len(rows) == 4  # initial eval + 3 epochs
@@ -545,7 +551,6 @@ def test_smoke_training_real_env(reference_run):
         assert np.isfinite(float(x["training/total_loss"])) and np.isfinite(float(x["train/reward_per_step"]))
         assert float(x["sps"]) > 0
     assert all(float(x["eval/episode_length"]) == 10 for x in rows)
-    import json
 
     man = json.loads((run / "manifest.json").read_text())
     assert man["card"] and man["seeds"] == [0] and man["wall_time_s"] > 0 and man["config_hash"]

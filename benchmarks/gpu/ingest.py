@@ -30,7 +30,7 @@ from actionbench.core.results import is_done, train_dir
 from actionbench.plugins.report.results_io import read_manifest  # a bad manifest: ResultsError naming the file
 
 REPO = Path(__file__).resolve().parents[2]
-RECORD = ("manifest.json", "metrics.csv", "DONE")
+RECORD = ("manifest.json", "metrics.csv", "final_eval.json", "DONE")
 
 
 def runs_in(tree: Path):
@@ -97,7 +97,8 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
                         shutil.move(str(old / name), superseded / rel / name)
             old.mkdir(parents=True, exist_ok=True)
             for name in RECORD:
-                shutil.copy2(run / name, old / name)
+                if (run / name).exists():  # final_eval.json: runs trained before it existed have none
+                    shutil.copy2(run / name, old / name)
             lines.append(f"record   {rel}: {env_steps(manifest):,} env steps" + (f" (old record -> {superseded / rel})" if moved else ""))
             if ship and seed == 0:
                 task = manifest["config"]["task"]["kind"]

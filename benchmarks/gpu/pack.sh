@@ -19,13 +19,13 @@ resume_kit() {  # resume_kit RES: the newest checkpoint of each unfinished run (
   done)
 }
 
-pack_results() {  # pack_results RES TAG -> $OUT/results-TAG.tar.gz (metrics, manifests, policies, DONE)
+pack_results() {  # pack_results RES TAG -> $OUT/results-TAG.tar.gz (metrics, manifests, policies, final evaluations, DONE)
   # and, for unfinished runs, $OUT/resume-TAG.tar.part-NN: their newest checkpoints as one tar
   # split into 15 MiB parts (a returned file is at most 16 MiB; ingest.py joins them)
   local out=${OUT:-/tmp/out} kit
   mkdir -p "$out" && rm -f "$out/resume-$2.tar.part-"*
   kit=$(resume_kit "$1")
-  (cd "$1" && find . \( -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name DONE \) -print0 \
+  (cd "$1" && find . \( -name metrics.csv -o -name manifest.json -o -name policy.npz -o -name final_eval.json -o -name DONE \) -print0 \
      | tar --null -T - -czf "$out/results-$2.tar.gz") || return 1
   if [ -n "$kit" ]; then
     (cd "$1" && tar -cf - $kit | split -b 15m -d - "$out/resume-$2.tar.part-") || return 1

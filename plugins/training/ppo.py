@@ -64,6 +64,7 @@ import optax
 
 from . import encoders
 from .brax_compat import ensure_brax_compat
+from .rollout import first_episode_unroll
 
 ensure_brax_compat()
 
@@ -191,6 +192,15 @@ class StepMetricsInInfo(Wrapper):
         info = {k: v for k, v in state.info.items() if k != STEP_METRICS}
         s = self.env.step(state.replace(info=info), action)
         return s.replace(info={**s.info, STEP_METRICS: dict(s.metrics)})
+
+
+def seed_keys(seed: int):
+    """(global_key, local_key, key_env, eval_key) of a seed, derived as brax ``ppo.train``
+    derives them (single process); ``eval_key`` seeds every evaluation of the seed's run."""
+    global_key, local_key = jax.random.split(jax.random.PRNGKey(seed))
+    local_key = jax.random.fold_in(local_key, jax.process_index())
+    local_key, key_env, eval_key = jax.random.split(local_key, 3)
+    return global_key, local_key, key_env, eval_key
 
 
 # -- networks -------------------------------------------------------------------------
@@ -400,10 +410,7 @@ class PPOTrainer:
     # -- init -------------------------------------------------------------------------
     def init(self, seed: int) -> TrainState:
         """Fresh state; the key derivation is brax ``ppo.train``'s (single process)."""
-        key = jax.random.PRNGKey(seed)
-        global_key, local_key = jax.random.split(key)
-        local_key = jax.random.fold_in(local_key, jax.process_index())
-        local_key, key_env, eval_key = jax.random.split(local_key, 3)
+        global_key, local_key, key_env, eval_key = seed_keys(seed)
         key_policy, key_value = jax.random.split(global_key)
         params = ppo_losses.PPONetworkParams(
             policy=self.ppo_network.policy_network.init(key_policy),
@@ -699,31 +706,8 @@ class PPOTrainer:
 
     # -- evaluation -------------------------------------------------------------------
     def _eval_unroll(self, normalizer_params, policy_params, key, model_fields):
-        env = self.eval_env
-        n = self.cfg.num_eval_envs
-        k_reset, k_act = jax.random.split(key)
-        state = self._reset_with(env, jax.random.split(k_reset, n), model_fields)
-        policy = self.make_policy((normalizer_params, policy_params), deterministic=True)
-        zeros = jnp.zeros((n,), jnp.float32)
-        acc0 = {"reward": zeros, "steps": zeros, "active": jnp.ones((n,), jnp.float32),
-                "metrics": {k: zeros for k in state.metrics}}
-
-        def body(carry, unused_t):
-            s, acc, k = carry
-            k, ka = jax.random.split(k)
-            action, _ = policy(s.obs, ka)
-            ns = env.step(s, action)
-            a = acc["active"]
-            acc = {
-                "reward": acc["reward"] + ns.reward * a,
-                "steps": acc["steps"] + a,
-                "metrics": {m: acc["metrics"][m] + ns.metrics[m] * a for m in acc["metrics"]},
-                "active": a * (1.0 - ns.done),
-            }
-            return (ns, acc, k), ()
-
-        (_, acc, _), _ = jax.lax.scan(body, (state, acc0, k_act), (), length=self.cfg.eval_episode_steps)
-        return acc
+        unroll = first_episode_unroll(self.eval_env, self.make_policy, self.cfg.num_eval_envs, self.cfg.eval_episode_steps)
+        return unroll(normalizer_params, policy_params, key, model_fields)
 
     def evaluate(self, state: TrainState, index: Optional[int] = None, model_fields=None) -> dict:
         """Deterministic evaluation on held-out keys: ``fold_in(eval_key, index)``

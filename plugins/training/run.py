@@ -36,6 +36,8 @@ from actionbench.core.provenance import atomic_write_json, atomic_write_text, gi
 from actionbench.core.registry import get_registry
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir
 
+from .rollout import EVAL_DR_OFFSET  # noqa: F401  (public here too: the trainer's held-out worlds)
+
 _TRAINERS: dict[tuple, Any] = {}
 _MAX_TRAINERS = 1  # each holds its envs (render contexts) and executables on the device
 
@@ -87,9 +89,6 @@ def training_hash(cfg, action_space: str) -> str:
     return hashlib.sha256(json.dumps(blob, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:12]
 
 
-#: offset of the evaluation worlds' model-randomization stream from the training seed's,
-#: so evaluations run on held-out randomized worlds
-EVAL_DR_OFFSET = 1_000_003
 
 
 def _trainer_key(cfg, action_space: str, num_seeds: int = 1) -> tuple:
@@ -279,7 +278,7 @@ class _RunRecord:
     def __init__(self, cfg, action_space: str, seed: int, out_root: Path, start, trainer, cfg_path, seed_batch):
         from .checkpoints import CKPT_DIR, clean_temporaries, load_train_state
 
-        self.cfg, self.seed, self.trainer = cfg, int(seed), trainer
+        self.cfg, self.action_space, self.seed, self.trainer = cfg, action_space, int(seed), trainer
         self.run_dir = train_dir(out_root, cfg.id, action_space, seed)
         self.ckpt_dir = self.run_dir / CKPT_DIR
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -347,14 +346,18 @@ class _RunRecord:
                                                              "segments": self.segments})
             self.saved = e
 
-    def finish(self, wall_s: float) -> str:
+    def finish(self, wall_s: float, final_eval: dict) -> str:
         from .checkpoints import POLICY_FILE, export_policy
+        from .final_eval import FILE
 
         self.checkpoint(wall_s, force=True)
         policy = export_policy(self.run_dir, self.run_dir / POLICY_FILE, extra_meta={"card": self.card})
+        atomic_write_json(self.run_dir / FILE, final_eval)
+        pooled = final_eval["pooled"]
         atomic_write_json(self.run_dir / "manifest.json", manifest(
             self.cfg, self.cfg_path, **self.run_info, status="done", wall_time_s=wall_s, env_steps=self.state.env_steps,
             final_metrics=self.rows[-1] if self.rows else {}, policy_file=POLICY_FILE,
+            final_evaluation={"file": FILE, "episodes": pooled["episodes"], "success_rate": pooled["success"]["rate"]},
         ))
         atomic_write_text(self.run_dir / "DONE", f"{self.state.env_steps} env steps, {wall_s:.1f} s wall\n")
         return str(policy)
@@ -433,7 +436,7 @@ def _train_group(cfg, action_space: str, group, out_root: Path, *, progress, cfg
             r.writer.close()
 
     out = []
-    for r in runs:
+    for i, r in enumerate(runs):
         summary = {
             "run_dir": str(r.run_dir), "seed": r.seed, "skipped": False, "done": not stopped, "stopped": stopped or None,
             "resumed_from": r.resumed_from, "env_steps": r.state.env_steps, "epoch": int(r.state.epoch), "wall_s": wall(r),
@@ -441,10 +444,18 @@ def _train_group(cfg, action_space: str, group, out_root: Path, *, progress, cfg
             "seed_batch": seeds,
         }
         if not stopped:
-            summary["policy"] = r.finish(wall(r))
+            summary["final_eval"] = _final_eval(trainer, r, trainer.eval_fields[i] if trainer.eval_fields else None)
+            summary["policy"] = r.finish(wall(r), summary["final_eval"])
             summary["wall_s"] = wall(r)
         out.append(summary)
     return out
+
+
+def _final_eval(trainer, r: _RunRecord, model_fields) -> dict:
+    from .final_eval import evaluate_trainer_state
+
+    return evaluate_trainer_state(trainer, r.state, model_fields, r.cfg.robot.ctrl_dt, experiment=r.cfg.id,
+                                  action_space=r.action_space, seed=r.seed, env_steps=int(r.state.env_steps))
 
 
 def _summary_from_disk(run_dir: Path) -> dict:

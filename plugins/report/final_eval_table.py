@@ -1,0 +1,89 @@
+"""``actionbench final-eval``: the final evaluation of trained policies as one table.
+
+For each action space of an experiment, its policy (the shipped one unless ``--policy``
+names another) runs the protocol of ``plugins/training/final_eval.py`` (deterministic,
+the training seed's held-out worlds, free starts, 1024 worlds x 2 reset keys). Writes
+``<out>/final-eval.json`` (every summary) and the table ``final-eval.{md,tex,csv}``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from actionbench.core.errors import ActionbenchError
+from actionbench.core.provenance import atomic_write_text
+
+from .labels import row_label
+from .tables import Cell, Column, Table, write_table
+
+#: (metric, header, digits) of the table's metric columns
+COLUMNS = (("episode_length", "Episode length [steps]", 1), ("floor_collision", "Floor collision [steps]", 2),
+           ("cube_collision", "Cuboid collision [steps]", 2), ("jerk_per_step", "Jerk [rad/s³]", 1),
+           ("pushed_distance", "Pushed distance [m]", 3))
+
+
+def _ci_cell(m: dict | None, digits: int) -> Cell:
+    if not m:
+        return Cell("–")
+    lo, hi = m["ci95"]
+    return Cell(f"{m['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]",
+                {"mean": m["mean"], "std": m["std"], "ci_low": lo, "ci_high": hi, "n": m["n"]})
+
+
+def final_eval_table(cfg, summaries: list[dict], *, title: str, manifest: str, name: str = "final-eval") -> Table:
+    from actionbench.core.config import config_hash
+
+    push = cfg.task.kind == "PandaPushCuboid"
+    metric_cols = [c for c in COLUMNS if push or c[0] != "pushed_distance"]
+    cols = [Column("action_space", "Action space", align="l"), Column("seed", "Seed"), Column("env_steps", "Env steps"),
+            Column("success", "Success [%] (95 % CI)", numbers=("rate", "k", "n", "ci_low", "ci_high")),
+            Column("per_key", "Success per reset key [%]"), Column("guided", "Guided starts")]
+    cols += [Column(k, h, numbers=("mean", "std", "ci_low", "ci_high", "n")) for k, h, _ in metric_cols]
+    rows = []
+    for s in summaries:
+        p, sk = s["pooled"], s["pooled"]["success"]
+        lo, hi = sk["ci95"]
+        row = {"action_space": Cell(row_label(s["action_space"]), latex=row_label(s["action_space"], latex=True)),
+               "seed": str(s["seed"]), "env_steps": f"{s['env_steps']:,}" if s.get("env_steps") else "–",
+               "success": Cell(f"{100 * sk['rate']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]",
+                               {"rate": sk["rate"], "k": sk["k"], "n": sk["n"], "ci_low": lo, "ci_high": hi}),
+               "per_key": " / ".join(f"{100 * k['success']['rate']:.1f}" for k in s["per_key"]),
+               "guided": str(p["guided_starts"])}
+        for k, _, digits in metric_cols:
+            row[k] = _ci_cell(p["metrics"].get(k), digits)
+        rows.append(row)
+    notes = [f"{summaries[0]['worlds']} held-out randomized worlds of the policy's training seed, one episode each "
+             f"for each of {len(summaries[0]['per_key'])} reset keys, deterministic actions, free starts only; "
+             "collisions and jerk: mean per episode with a normal 95 % interval"] if summaries else []
+    return Table(name, title, cols, rows, config_hash(cfg), manifest, notes)
+
+
+def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, seed: int | None,
+                       worlds: int | None, out: Path) -> list[dict]:
+    import click
+
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
+    from actionbench.plugins.training.final_eval import evaluate_policy_file
+
+    cfg, _ = load_experiment(experiment_id)
+    spaces = list(action_spaces) or [a.kind for a in cfg.action_spaces]
+    if policy is not None and len(spaces) != 1:
+        raise ActionbenchError("--policy: name the policy's action space with one --action-space")
+    summaries = []
+    for space in spaces:
+        path = Path(policy) if policy is not None else shipped_policy_path(cfg.task.kind, space)
+        if not path.exists():
+            raise ActionbenchError(f"{path}: no such policy (for {cfg.task.kind} {space})")
+        s = seed if seed is not None else (read_meta(path).get("source") or {}).get("seed")
+        if s is None:
+            raise ActionbenchError(f"{path}: the policy does not name its training seed; pass --seed")
+        click.echo(f"final evaluation: {experiment_id} {space} seed {s} ({path})", err=True)
+        summaries.append(evaluate_policy_file(cfg, space, path, int(s), num_worlds=worlds))
+    out = Path(out)
+    atomic_write_text(out / "final-eval.json", json.dumps(summaries, indent=1) + "\n")
+    table = final_eval_table(cfg, summaries, title=f"{experiment_id}: final evaluation", manifest=str(out / "final-eval.json"))
+    write_table(table, out)
+    click.echo((out / "final-eval.md").read_text())
+    return summaries
