@@ -93,6 +93,9 @@ class Task(abc.ABC):
     #: params; part of a training run's hash (``plugins/training/run.py``) when non-zero, so
     #: a checkpoint trained under an older rule never resumes under a newer one
     revision: ClassVar[int] = 0
+    #: what each earlier revision did differently, for the notes of reports built from
+    #: runs trained under it
+    revision_history: ClassVar[dict[int, str]] = {}
 
     def __init__(self, params: TaskParams):
         self.params = params

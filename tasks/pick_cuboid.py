@@ -68,6 +68,9 @@ class PandaPickCuboid(Task):
     #: 1: a guided start earns the success reward and ends on success (the reference's
     #: rule); 0 denied both, so a guided episode could only fail
     revision = 1
+    revision_history = {0: "a guided start could not earn the success reward or end on success, and the run's "
+                           "evaluations drew guided starts (p = 0.05) and counted them as failed episodes, so its "
+                           "evaluated success is at most 1 minus their share (docs/deviations.md, guided starts)"}
 
     def for_evaluation(self):
         p = self.params

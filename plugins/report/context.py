@@ -62,3 +62,12 @@ def source_hash_note(rep: Report, manifest: dict, manifest_path: Path, expected_
     if h is not None and h != expected_hash:
         return f"⚠ {display_path(manifest_path)} was written under config hash {h}, not {expected_hash}"
     return None
+
+
+def task_revision_note(manifest: dict, manifest_path: Path, task_cls) -> str | None:
+    """A note for a run trained under an earlier revision of its task (``Task.revision``)."""
+    r = int(manifest.get("task_revision", 0))
+    if r >= task_cls.revision:
+        return None
+    what = task_cls.revision_history.get(r, "its reward or termination differed")
+    return f"⚠ {display_path(manifest_path)}: trained under {task_cls.name} revision {r} (now {task_cls.revision}): {what}"

@@ -12,13 +12,14 @@ import numpy as np
 
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ResultsError
+from actionbench.core.registry import get_registry
 from actionbench.core.results import is_done
 
 from . import stats as S
 from .tables import Cell, Column, Table, write_table, to_markdown
 from .labels import row_label, CURVES
 from .results_io import read_metrics, read_manifest, require_done, SEED_DIR, subdirs, display_path
-from .context import Report, source_hash_note
+from .context import Report, source_hash_note, task_revision_note
 
 # -- training: learning curves --------------------------------------------------------
 
@@ -29,6 +30,7 @@ def load_training(cfg, results_root: Path, rep: Report):
     base = Path(results_root) / cfg.id / "train"
     if not base.is_dir():
         raise ResultsError(f"{base}: missing: no training runs of {cfg.id}; run `actionbench train {cfg.id}` first")
+    task_cls = get_registry().get("task", cfg.task.kind)
     runs: dict[str, list[Run]] = {}
     for a in cfg.action_spaces:
         d = base / a.kind
@@ -51,9 +53,9 @@ def load_training(cfg, results_root: Path, rep: Report):
             manifest = read_manifest(mpath)
             metrics = read_metrics(s / "metrics.csv")
             runs[a.kind].append(Run(a.kind, seed, metrics["step"], metrics))
-            note = source_hash_note(rep, manifest, mpath, config_hash(cfg))
-            if note:
-                rep.notes.append(note)
+            for note in (source_hash_note(rep, manifest, mpath, config_hash(cfg)), task_revision_note(manifest, mpath, task_cls)):
+                if note:
+                    rep.notes.append(note)
             rep.source(mpath, manifest, experiment=cfg.id, action_space=a.kind, seed=seed, metrics=display_path(s / "metrics.csv"))
         extra = sorted(set(r.seed for r in runs[a.kind]) - set(cfg.seeds))
         if extra:
