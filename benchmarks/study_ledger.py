@@ -1,0 +1,101 @@
+"""The ten-seed study's ledger, rebuilt from the training records' manifests.
+
+    python benchmarks/study_ledger.py                 # docs/runs/seed0 -> docs/runs/study.csv, prints the totals
+
+One row per finished run: experiment, action space, seed, the seeds it was batched with,
+the cards and commits of its segments, env steps, training wall time (the process's, which
+batched seeds share), env steps per second of its batch (all the batch's env steps over
+that wall time), the final evaluation's success rate, and whether it trained under the
+task's current revision (a pick run from before the guided-start fix is not part of the
+study). The totals: device hours per card, and the same projected to one H100 at the
+H100's measured batch throughput.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+#: the study: (experiment, env steps per run at the paper's length), 10 seeds, 4 spaces each
+STUDY = {"fig-pick-sim": 15_114_240, "fig-push-sim": 20_090_880}
+SEEDS = range(10)
+SPACES = ("joint_velocity", "joint_position_increment", "ee_pose_increment", "ee_pose_velocity")
+COLUMNS = ("experiment", "action_space", "seed", "seed_batch", "cards", "commits", "env_steps", "training_wall_s",
+           "batch_env_steps_per_s", "final_success", "task_revision", "in_study")
+
+
+def rows(records: Path) -> list[dict]:
+    from actionbench.core.registry import get_registry
+
+    reg = get_registry()
+    out = []
+    for path in sorted(records.glob("*/train/*/seed*/manifest.json")):
+        m = json.loads(path.read_text())
+        if m.get("status") != "done" or m.get("experiment") not in STUDY:
+            continue
+        batch = m.get("seed_batch") or [m["seed"]]
+        segs = m.get("segments") or [{"card": m.get("card"), "git_sha": m.get("git_sha")}]
+        wall = float(m.get("wall_time_s") or 0.0)
+        revision = int(m.get("task_revision", 0))
+        current = reg.get("task", m["config"]["task"]["kind"]).revision
+        fe = (m.get("final_evaluation") or {}).get("success_rate")
+        out.append({
+            "experiment": m["experiment"], "action_space": m["action_space"], "seed": m["seed"],
+            "seed_batch": " ".join(map(str, batch)),
+            "cards": " | ".join(dict.fromkeys(str(s.get("card")) for s in segs)),
+            "commits": " ".join(dict.fromkeys(str(s.get("git_sha") or "")[:9] for s in segs)),
+            "env_steps": int(m.get("env_steps") or 0), "training_wall_s": round(wall, 1),
+            "batch_env_steps_per_s": round(len(batch) * int(m.get("env_steps") or 0) / wall) if wall else "",
+            "final_success": "" if fe is None else round(float(fe), 4), "task_revision": revision,
+            "in_study": int(revision == current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
+        })
+    return out
+
+
+def totals(table: list[dict]) -> dict:
+    """Device seconds per card (a batch counted once), runs done and left."""
+    seen, per_card = set(), {}
+    for r in table:
+        if not r["in_study"]:
+            continue
+        key = (r["experiment"], r["action_space"], r["seed_batch"])
+        if key in seen:
+            continue
+        seen.add(key)
+        per_card[r["cards"]] = per_card.get(r["cards"], 0.0) + float(r["training_wall_s"])
+    done = {(r["experiment"], r["action_space"], r["seed"]) for r in table if r["in_study"]}
+    left = [(e, a, s) for e in STUDY for a in SPACES for s in SEEDS if (e, a, s) not in done]
+    return {"device_s_per_card": per_card, "runs_done": len(done), "runs_left": len(left),
+            "env_steps_left": sum(STUDY[e] for e, _, _ in left)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--records", type=Path, default=ROOT / "docs" / "runs" / "seed0")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runs" / "study.csv")
+    args = ap.parse_args(argv)
+    from actionbench.core.provenance import atomic_write_text
+
+    table = rows(args.records)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, COLUMNS, lineterminator="\n")
+    w.writeheader()
+    w.writerows(table)
+    atomic_write_text(args.out, buf.getvalue())
+    t = totals(table)
+    print(f"{args.out}: {len(table)} finished runs, {t['runs_done']} of {len(STUDY) * len(SPACES) * len(SEEDS)} in the study")
+    for card, s in t["device_s_per_card"].items():
+        print(f"  training on {card}: {s / 3600:.2f} h")
+    print(f"  left: {t['runs_left']} runs, {t['env_steps_left'] / 1e6:.0f}M env steps")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,55 @@
+"""The final evaluation of exported policies (``actionbench final-eval``) and its statistics."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from actionbench.core.cli import main as cli
+from actionbench.plugins.training import final_eval as F
+
+
+def test_wilson_interval_and_episode_summary():
+    lo, hi = F.wilson(0, 10)
+    assert lo == 0 and 0.25 < hi < 0.35
+    assert F.wilson(10, 10)[1] == pytest.approx(1.0) and 0.69 < F.wilson(10, 10)[0] < 0.73
+    acc = {"reward": np.array([5.0, 1.0, 2.0, 3.0]), "steps": np.array([20.0, 150.0, 40.0, 150.0]),
+           "metrics": {"success": np.array([1.0, 0.0, 2.0, 0.0]), "guided_start": np.array([0.0, 0.0, 0.0, 1.0]),
+                       "floor_collision": np.array([0.0, 3.0, 1.0, 0.0]), "jerk_per_step": np.array([20.0, 150.0, 40.0, 0.0])}}
+    s = F.final_summary([acc, acc], ctrl_dt=0.04)
+    p = s["pooled"]
+    assert p["episodes"] == 6 and p["guided_starts"] == 2  # the guided episode is counted apart, not as a failure
+    assert p["success"]["k"] == 4 and p["success"]["rate"] == pytest.approx(4 / 6)
+    assert p["metrics"]["time_to_success_s"]["mean"] == pytest.approx((0.8 + 1.6) / 2)
+    assert p["metrics"]["jerk_per_step"]["mean"] == pytest.approx(1.0)
+    assert p["metrics"]["episode_length"]["mean"] == pytest.approx(70.0)
+    assert "pushed_distance" not in p["metrics"] and [k["episodes"] for k in s["per_key"]] == [3, 3]
+
+
+def test_final_eval_refuses_a_policy_of_another_task_before_building_anything(tmp_path):
+    from actionbench.plugins.training.checkpoints import shipped_policy_path
+
+    push = shipped_policy_path("PandaPushCuboid", "joint_velocity")
+    res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--action-space", "joint_velocity", "--policy", str(push),
+                                   "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "error:" in res.output and "PandaPushCuboid" in res.output
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.slow
+def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
+    res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--action-space", "joint_velocity", "--worlds", "2",
+                                   "--out", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    (s,) = json.loads((tmp_path / "final-eval.json").read_text())
+    assert s["worlds"] == 2 and s["seed"] == 0 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
+    assert s["eval_indices"] == list(F.FINAL_EVAL_INDICES)
+    assert not math.isnan(s["pooled"]["metrics"]["episode_length"]["mean"])
+    for ext in ("md", "tex", "csv"):
+        assert (tmp_path / f"final-eval.{ext}").is_file()
+    assert "Joint vel." in (tmp_path / "final-eval.md").read_text()
