@@ -1,6 +1,6 @@
 """The ten-seed study's ledger, rebuilt from the training records' manifests.
 
-    python benchmarks/study_ledger.py                 # docs/runs/seed0 -> docs/runs/study.csv, prints the totals
+    python benchmarks/study_ledger.py     # docs/runs/seed0 -> docs/runs/study.csv and docs/study.md, prints the totals
 
 One row per finished run: experiment, action space, seed, the seeds it was batched with,
 the cards and commits of its segments, env steps, training wall time (the process's, which
@@ -28,7 +28,7 @@ STUDY = {"fig-pick-sim": 15_114_240, "fig-push-sim": 20_090_880}
 SEEDS = range(10)
 SPACES = ("joint_velocity", "joint_position_increment", "ee_pose_increment", "ee_pose_velocity")
 COLUMNS = ("experiment", "action_space", "seed", "seed_batch", "cards", "commits", "env_steps", "training_wall_s",
-           "batch_env_steps_per_s", "final_success", "task_revision", "in_study")
+           "batch_env_steps_per_s", "final_success", "final_return", "task_revision", "in_study")
 
 
 def rows(records: Path) -> list[dict]:
@@ -45,7 +45,7 @@ def rows(records: Path) -> list[dict]:
         wall = float(m.get("wall_time_s") or 0.0)
         revision = int(m.get("task_revision", 0))
         current = reg.get("task", m["config"]["task"]["kind"]).revision
-        fe = (m.get("final_evaluation") or {}).get("success_rate")
+        fe = m.get("final_evaluation") or {}
         out.append({
             "experiment": m["experiment"], "action_space": m["action_space"], "seed": m["seed"],
             "seed_batch": " ".join(map(str, batch)),
@@ -53,7 +53,8 @@ def rows(records: Path) -> list[dict]:
             "commits": " ".join(dict.fromkeys(str(s.get("git_sha") or "")[:9] for s in segs)),
             "env_steps": int(m.get("env_steps") or 0), "training_wall_s": round(wall, 1),
             "batch_env_steps_per_s": round(len(batch) * int(m.get("env_steps") or 0) / wall) if wall else "",
-            "final_success": "" if fe is None else round(float(fe), 4), "task_revision": revision,
+            "final_success": "" if fe.get("success_rate") is None else round(float(fe["success_rate"]), 4),
+            "final_return": "" if fe.get("return_mean") is None else round(float(fe["return_mean"]), 3), "task_revision": revision,
             "in_study": int(revision == current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
         })
     return out
@@ -76,10 +77,60 @@ def totals(table: list[dict]) -> dict:
             "env_steps_left": sum(STUDY[e] for e, _, _ in left)}
 
 
+INTRO = """# The ten-seed study
+
+The paper trains 10 seeds per (task, action space) at 1024 envs with its PPO
+hyper-parameters: pick for 15M env steps, push for 20M, 80 runs, about 1.33 B env steps.
+actionbench trains them with the exact encoder rewrites (`ppo.conv1_space_to_depth=true`,
+`ppo.encoder_fusion=block_diagonal`: the paper's function, each run's manifest records
+them under `network`) and several seeds batched in one process (`--batch-seeds K`), never
+bfloat16. Every run ends with its final evaluation (`final_eval.json`: deterministic, the
+seed's held-out worlds, free starts, 2 x 1024 episodes), by which the two best seeds of
+each pair are chosen for the twin and robot tables. Pick runs count only under the
+current pick rule (task revision 1: guided starts as the reference code has them).
+
+The ledger `docs/runs/study.csv` (one row per finished run) and this page are written by
+`python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`.
+"""
+
+
+def study_page(table: list[dict], t: dict) -> str:
+    lines = [INTRO, "## Progress", "", "| experiment | action space | seeds done | final success (min-max) | final return (min-max) |",
+             "|---|---|---:|---|---|"]
+    for e in STUDY:
+        for a in SPACES:
+            rs = [r for r in table if r["in_study"] and r["experiment"] == e and r["action_space"] == a]
+            spans = []
+            for col, d in (("final_success", 3), ("final_return", 2)):
+                v = [float(r[col]) for r in rs if r[col] != ""]
+                spans.append(f"{min(v):.{d}f} to {max(v):.{d}f}" if v else "–")
+            seeds = " ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
+            lines.append(f"| {e} | {a} | {len(rs)} of {len(SEEDS)}" + (f" ({seeds})" if seeds else "") + f" | {spans[0]} | {spans[1]} |")
+    lines += ["", f"{t['runs_done']} of {len(STUDY) * len(SPACES) * len(SEEDS)} runs done; "
+              f"{t['runs_left']} left ({t['env_steps_left'] / 1e6:,.0f}M env steps).", "", "## Device time", ""]
+    if t["device_s_per_card"]:
+        lines += ["| card | training wall time of the study's batches [h] |", "|---|---:|"]
+        lines += [f"| {card} | {s / 3600:.2f} |" for card, s in t["device_s_per_card"].items()]
+    else:
+        lines.append("No run of the study has finished yet.")
+    h100 = [float(r["batch_env_steps_per_s"]) for r in table if r["in_study"] and r["cards"].startswith("NVIDIA H100")
+            and len(r["seed_batch"].split()) > 1 and r["batch_env_steps_per_s"] != ""]
+    lines.append("")
+    if h100:
+        rate = sorted(h100)[len(h100) // 2]
+        total = (len(STUDY) * len(SPACES) * len(SEEDS)) and sum(STUDY[e] * len(SPACES) * len(SEEDS) for e in STUDY)
+        lines.append(f"At the median batched H100 rate of the ledger ({rate:,.0f} env steps/s, training wall time "
+                     f"including evaluations) the whole study is {total / rate / 3600:.1f} H100-hours (goal: 4).")
+    else:
+        lines.append("No batched run on an H100 is in the ledger yet, so no H100 projection is made.")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--records", type=Path, default=ROOT / "docs" / "runs" / "seed0")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runs" / "study.csv")
+    ap.add_argument("--page", type=Path, default=ROOT / "docs" / "study.md")
     args = ap.parse_args(argv)
     from actionbench.core.provenance import atomic_write_text
 
@@ -90,6 +141,7 @@ def main(argv=None) -> int:
     w.writerows(table)
     atomic_write_text(args.out, buf.getvalue())
     t = totals(table)
+    atomic_write_text(args.page, study_page(table, t))
     print(f"{args.out}: {len(table)} finished runs, {t['runs_done']} of {len(STUDY) * len(SPACES) * len(SEEDS)} in the study")
     for card, s in t["device_s_per_card"].items():
         print(f"  training on {card}: {s / 3600:.2f} h")

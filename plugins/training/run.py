@@ -357,7 +357,8 @@ class _RunRecord:
         atomic_write_json(self.run_dir / "manifest.json", manifest(
             self.cfg, self.cfg_path, **self.run_info, status="done", wall_time_s=wall_s, env_steps=self.state.env_steps,
             final_metrics=self.rows[-1] if self.rows else {}, policy_file=POLICY_FILE,
-            final_evaluation={"file": FILE, "episodes": pooled["episodes"], "success_rate": pooled["success"]["rate"]},
+            final_evaluation={"file": FILE, "episodes": pooled["episodes"], "success_rate": pooled["success"]["rate"],
+                              "return_mean": pooled["metrics"]["reward"]["mean"]},
         ))
         atomic_write_text(self.run_dir / "DONE", f"{self.state.env_steps} env steps, {wall_s:.1f} s wall\n")
         return str(policy)
