@@ -23,6 +23,10 @@ class _Group(click.Group):
         except ActionbenchError as exc:
             click.echo(f"error: {exc}", err=True)
             ctx.exit(2)
+        except OSError as exc:  # read-only, permission, no space, name too long: the path and the reason
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            ctx.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted; finished work is saved, rerun the same command to continue", err=True)
             ctx.exit(130)
@@ -119,10 +123,10 @@ def config_schema(out: Path | None, builtin_only: bool) -> None:
 @main.command()
 @click.argument("id_or_file")
 @click.option("--action-space", "action_space", help="Which of the experiment's action spaces (default: all, one after another).")
-@click.option("--seed", type=int, multiple=True, help="Training seed(s) (default: the config's seeds).")
+@click.option("--seed", type=click.IntRange(min=0), multiple=True, help="Training seed(s) (default: the config's seeds).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-@click.option("--num-envs", type=int, help="Override ppo.num_envs.")
-@click.option("--steps", type=int, help="Override ppo.num_timesteps.")
+@click.option("--num-envs", type=click.IntRange(min=1), help="Override ppo.num_envs.")
+@click.option("--steps", type=click.IntRange(min=1), help="Override ppo.num_timesteps.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
 @click.option("--time-limit", "time_limit", type=float, metavar="SECONDS",
               help="Wall-clock seconds this command may train: each run stops at the last epoch boundary that fits "
@@ -144,7 +148,8 @@ def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_
 @click.option("--action-space", "action_space")
 @click.option("--policy", "policy", default=None, help="A registered policy (e.g. scripted_pick) instead of a checkpoint.")
 @click.option("--checkpoint", type=click.Path(path_type=Path), default=None)
-@click.option("--episodes", type=int, default=None)
+@click.option("--episodes", type=click.IntRange(min=1), default=None,
+              help="The first N of the protocol's trials (1 <= N <= evaluation.trials; default: all).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--video", type=click.Path(path_type=Path), default=None, help="Write an MP4 of the first episode here.")
 def eval_(id_or_file, backend, action_space, policy, checkpoint, episodes, out, video) -> None:
@@ -161,7 +166,8 @@ def eval_(id_or_file, backend, action_space, policy, checkpoint, episodes, out, 
 @click.option("--seeds", default=None, help="Comma-separated training seeds to consider.")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--train", "train_first", is_flag=True, help="Train missing checkpoints first.")
-@click.option("--episodes", type=int, default=None, help="Override the number of trials (quick looks).")
+@click.option("--episodes", type=click.IntRange(min=1), default=None,
+              help="Only the first N trials (quick looks; 1 <= N <= evaluation.trials).")
 def reproduce(experiment_id, backend, checkpoints, seeds, out, train_first, episodes) -> None:
     """Rebuild a paper table or figure by its ID (runs what is missing, then reports)."""
     from actionbench.plugins.report.reproduce import reproduce_command
@@ -186,6 +192,23 @@ def final_eval(experiment_id, action_spaces, policy, seed, worlds, out) -> None:
 
 @main.command()
 @click.argument("experiment_id")
+@click.option("--action-space", "action_space", required=True, help="The action space whose policy to ablate.")
+@click.option("--checkpoint", type=click.Path(path_type=Path), default=None,
+              help="A policy file or checkpoint (default: the shipped policy of the task and action space).")
+@click.option("--episodes", type=click.IntRange(min=1), default=None, help="The first N start poses (default: all of the protocol's).")
+@click.option("--no-sim", is_flag=True, help="Twin variants only (the sim backend compiles MJX first).")
+@click.option("--variant", "variants", type=click.IntRange(min=0), multiple=True, metavar="I",
+              help="Only this variant, by its 0-based place in the list (repeatable; see docs/findings.md).")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
+def ablate(experiment_id, action_space, checkpoint, episodes, no_sim, variants, out) -> None:
+    """Where a policy's sim-to-twin gap comes from: the protocol's trials with one difference taken away at a time."""
+    from actionbench.plugins.report.ablation import ablate_command
+
+    ablate_command(experiment_id, action_space, checkpoint, episodes, no_sim, variants, out)
+
+
+@main.command()
+@click.argument("experiment_id")
 @click.option("--results", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--out", type=click.Path(path_type=Path), default=None, help="Report folder (default: RESULTS/ID/report).")
 @click.option("--partial", is_flag=True, help="Include unfinished training runs in learning curves (noted in the report).")
@@ -201,7 +224,7 @@ def report(experiment_id, results, out, partial) -> None:
 @click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True)
 @click.option("--address", default=None, help="Ray cluster address (default: start a local one).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-@click.option("--retries", type=int, default=1, show_default=True)
+@click.option("--retries", type=click.IntRange(min=0), default=1, show_default=True)
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
 @click.option("--action-space", "action_spaces", multiple=True, help="Only these action spaces (repeatable).")
 @click.option("--cpus-per-run", type=float, default=None, help="Ray: CPUs per run when the cluster has no GPUs.")

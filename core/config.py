@@ -17,6 +17,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import os
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional, Union
@@ -24,14 +25,15 @@ from typing import Annotated, Any, Literal, Optional, Union
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from .errors import ConfigError
+from .params import Bounds, OrderedRange, StrictModel
 from .registry import Registry, get_registry
 
 SCHEMA_VERSION = 1
 MIGRATIONS: dict[int, Any] = {}  # version -> fn(dict) -> dict upgrading it to version+1
 
 
-class Section(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+class Section(StrictModel):
+    """A config section: frozen, unknown keys refused, NaN/inf refused, strict types (core.params)."""
 
 
 class GripperConfig(Section):
@@ -41,8 +43,10 @@ class GripperConfig(Section):
     open_threshold: float = Field(
         0.0, ge=-1, le=1, description="Open only when the action is at or above this (hysteresis band above close_threshold)."
     )
-    close_threshold_by_action_space: dict[str, float] = Field(
-        default_factory=dict, description="Per-action-space close thresholds (the real-robot values of the reference)."
+    close_threshold_by_action_space: dict[str, Annotated[float, Field(ge=-1, le=1)]] = Field(
+        default_factory=dict,
+        description="Per-action-space close thresholds (the real-robot values of the reference); keys are registered "
+        "action-space names, values in [-1, 1].",
     )
     width_step: float = Field(
         0.02, ge=0, description="Finger target change per control step [m]; 0 = jump to open/closed at once."
@@ -125,17 +129,17 @@ class StartPoses(Section):
     """The fixed, seeded list of cuboid start poses shared by every action space."""
 
     seed: int = Field(2026, description="Seed of the start-pose list.")
-    x_range: tuple[float, float] = Field((0.52, 0.62), description="Cuboid start x range [m] (reference re-placement).")
-    y_range: tuple[float, float] = Field((-0.1, 0.1), description="Cuboid start y range [m].")
-    yaw_range: tuple[float, float] = Field((0.0, 0.0), description="Cuboid start yaw range [rad].")
+    x_range: OrderedRange = Field((0.52, 0.62), description="Cuboid start x range [m] (reference re-placement; low <= high).")
+    y_range: OrderedRange = Field((-0.1, 0.1), description="Cuboid start y range [m] (low <= high).")
+    yaw_range: OrderedRange = Field((0.0, 0.0), description="Cuboid start yaw range [rad] (low <= high).")
 
 
 class Workspace(Section):
     """End-effector box [m]; leaving it ends a real-protocol trial."""
 
-    x: tuple[float, float] = Field((0.27, 0.8), description="EE x bounds [m].")
-    y: tuple[float, float] = Field((-0.35, 0.35), description="EE y bounds [m].")
-    z: tuple[float, float] = Field((0.0, 0.5), description="EE z bounds [m].")
+    x: Bounds = Field((0.27, 0.8), description="EE x bounds [m] (low < high).")
+    y: Bounds = Field((-0.35, 0.35), description="EE y bounds [m] (low < high).")
+    z: Bounds = Field((0.0, 0.5), description="EE z bounds [m] (low < high).")
 
 
 def _model_registry_kinds(reg: Registry, kind: str, where=None) -> list[type]:
@@ -178,8 +182,8 @@ def _build_models(reg: Registry) -> dict[str, type[BaseModel]]:
         "RobotConfig",
         __base__=Section,
         __doc__="The robot model and its actuators.",
-        model=(str, Field("builtin", description="'builtin' (this project's Panda MJCF) or a path to a Panda MJCF, e.g. MuJoCo Menagerie's panda.xml.")),
-        camera=(str, Field("mounted", description="Name of the wrist camera in the model.")),
+        model=(str, Field("builtin", description="'builtin' (this project's Panda MJCF) or a path to a Panda MJCF, e.g. MuJoCo Menagerie's panda.xml (checked to exist when the config is validated).")),
+        camera=(str, Field("mounted", description="Name of the wrist camera in the model ('mounted' is added on the hand when the model has none of that name; any other name must be a camera of the model).")),
         ctrl_dt=(float, Field(0.04, gt=0, description="Control period [s] (25 Hz).")),
         sim_dt=(float, Field(0.004, gt=0, description="Physics step [s].")),
         image_size=(int, Field(64, ge=8, le=512, description="Square camera image side [px].")),
@@ -196,34 +200,36 @@ def _build_models(reg: Registry) -> dict[str, type[BaseModel]]:
         trials=(int, Field(12, gt=0, description="Deterministic trials per action space.")),
         time_limit_s=(float, Field(30.0, gt=0, description="A trial ends after this many seconds.")),
         max_failed_grasps=(int, Field(10, ge=1)),
-        success_height=(float, Field(0.17, description="Pick success: cuboid centre reaches this height [m].")),
+        success_height=(float, Field(0.17, gt=0, description="Pick success: cuboid centre reaches this height [m] (> 0).")),
         top_k_seeds=(int, Field(2, ge=1, description="Training seeds with the best final return that are evaluated; the best real success is reported.")),
         start_poses=(StartPoses, Field(default_factory=StartPoses)),
         workspace=(Workspace, Field(default_factory=Workspace)),
         action_scales=(dict[str, float], Field(default_factory=dict, description="Action scale per action space on this backend (the paper's 'Real' column).")),
         ee_x_min=(dict[str, float], Field(default_factory=dict, description="Lower bound on the end-effector x per action space [m] (paper: 0.45 for dx).")),
         policies=(list[pol_u], Field(default_factory=list, description="Extra policies evaluated beside the trained ones (e.g. the scripted pick).")),
-        metrics=(list[str], Field(default_factory=list, description="Columns of the reported table.")),
+        metrics=(list[str], Field(default_factory=list, description="Columns of the reported table (episode columns, core.results.EPISODE_COLUMNS).")),
     )
 
     Experiment = create_model(
         "ExperimentConfig",
         __base__=Section,
-        __doc__="One paper result, reproducible by its ID.",
+        __doc__="One paper result, reproducible by its ID. Validated strictly: finite numbers only (no nan/inf), no "
+        "type coercion (\"12\" is not 12, true is not 1), ranges (low, high) ordered, per-joint vectors of 7 values, "
+        "references (experiment IDs, metrics, robot model and cameras, action-space names) checked when the file is validated.",
         schema_version=(int, Field(SCHEMA_VERSION, description="Config format version; see the migration rule.")),
         id=(str, Field(pattern=r"^[a-z0-9][a-z0-9-]*$", description="Experiment ID, e.g. table-real-pick.")),
         title=(str, Field("", description="Human title.")),
         paper_ref=(str, Field("", description="Where the result is in the paper.")),
         description=(str, Field("")),
-        kind=(Literal["training", "evaluation", "table", "figure"], Field(description="What reproducing it runs.")),
-        sources=(list[str], Field(default_factory=list, description="Experiment IDs whose results this one reads (figures and tables over several runs).")),
+        kind=(Literal["training", "evaluation", "table", "figure"], Field(description="What reproducing it runs ('evaluation' needs an [evaluation] section, 'table' and 'figure' need sources).")),
+        sources=(list[str], Field(default_factory=list, description="Experiment IDs whose results this one reads (figures and tables over several runs); each must be a registered experiment ID or an existing .toml file.")),
         task=(task_u, Field(description="The task and its params.")),
         robot=(Robot, Field(default_factory=Robot)),
         action_spaces=(list[as_u], Field(min_length=1, description="Action spaces compared.")),
         randomizers=(list[rnd_u], Field(default_factory=list)),
-        seeds=(list[int], Field(default_factory=lambda: list(range(10)), min_length=1)),
+        seeds=(list[Annotated[int, Field(ge=0)]], Field(default_factory=lambda: list(range(10)), min_length=1, description="Training seeds (integers >= 0, each once).")),
         ppo=(PPOConfig, Field(default_factory=PPOConfig)),
-        training=(Optional[str], Field(None, description="Experiment ID whose training runs provide the checkpoints.")),
+        training=(Optional[str], Field(None, description="Experiment ID whose training runs provide the checkpoints (a registered experiment ID or an existing .toml file).")),
         evaluation=(Optional[Evaluation], Field(None)),
         reported=(dict[str, dict[str, Union[float, str]]], Field(default_factory=dict, description="Values the paper reports, per row, for side-by-side tables.")),
     )
@@ -252,18 +258,30 @@ def experiment_model(reg: Registry | None = None) -> type[BaseModel]:
 # -- loading -------------------------------------------------------------------------
 
 
+def _os_reason(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
 def read_toml(path: Path) -> dict[str, Any]:
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(f"{path}: no such config file")
-    if path.is_dir():
-        raise ConfigError(f"{path}: is a directory, not a config file")
     try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+        if not path.exists():
+            raise ConfigError(f"{path}: no such config file")
+        if path.is_dir():
+            raise ConfigError(f"{path}: is a directory, not a config file")
+        if not path.is_file():
+            raise ConfigError(f"{path}: not a regular file (a device, FIFO or socket), not a config file")
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the config file: {_os_reason(exc)}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not a text file: {exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: invalid TOML: arrays or tables nested too deeply to read") from None
 
 
 def migrate(data: dict[str, Any], source: str) -> dict[str, Any]:
@@ -284,10 +302,26 @@ def migrate(data: dict[str, Any], source: str) -> dict[str, Any]:
     return data
 
 
-def format_validation_error(exc: ValidationError, source: str) -> str:
+def _user_loc(loc: tuple, data: Any) -> str:
+    """``loc`` as the user wrote it: the discriminator tags pydantic puts in the path of a
+    plugin union (``action_spaces.0.ee_pose_increment.scale``) are left out
+    (``action_spaces.0.scale``)."""
+    parts, node = [], data
+    for p in loc:
+        if isinstance(node, dict) and isinstance(p, str) and p not in node and node.get("kind") == p:
+            continue  # the union's tag, not a key of the file
+        parts.append(str(p))
+        try:
+            node = node[p] if isinstance(node, (dict, list, tuple)) else None
+        except (KeyError, IndexError, TypeError):
+            node = None
+    return ".".join(parts) or "(top level)"
+
+
+def format_validation_error(exc: ValidationError, source: str, data: Any = None) -> str:
     lines = []
     for err in exc.errors(include_url=False):
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        loc = _user_loc(err["loc"], data)
         msg = err["msg"]
         if err["type"] == "union_tag_invalid":
             tag = err.get("ctx", {}).get("tag")
@@ -298,31 +332,122 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
             continue
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+        msg = msg.removeprefix("Value error, ")
         if err["type"] == "missing":
             lines.append(f"{source}: {loc}: {msg}")
             continue
-        got = err.get("input")
-        shown = repr(got) if not isinstance(got, dict) or len(repr(got)) < 120 else "{...}"
-        lines.append(f"{source}: {loc}: {msg} (got {shown})")
+        lines.append(f"{source}: {loc}: {msg} (got {_shown(err.get('input'))})")
     return "\n".join(lines)
 
 
+def _shown(value: Any, limit: int = 120) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a huge or deep value stays one line)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return f"a deeply nested {type(value).__name__}"
+    if len(text) <= limit:
+        return text
+    return text[: limit - 5] + " ...}" if isinstance(value, dict) else text[: limit - 5] + " ...]" if isinstance(value, (list, tuple)) else text[: limit - 3] + "..."
+
+
 def validate_dict(data: dict[str, Any], source: str, reg: Registry | None = None):
+    """The validated config of ``data`` (a parsed TOML file), in pydantic's strict mode: no
+    string-to-number, number-to-string or bool-to-int coercion (an int is a float where a float
+    is meant); then :func:`_cross_checks` (references, sections a kind needs)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: (top level): must be a table of keys (got {_shown(data)})")
     data = migrate(data, source)
     model = experiment_model(reg)
     try:
-        cfg = model.model_validate(data)
+        cfg = model.model_validate(data, strict=True)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source)) from None
+        raise ConfigError(format_validation_error(exc, source, data)) from None
+    except RecursionError:
+        raise ConfigError(f"{source}: values nested too deeply to validate") from None
     _cross_checks(cfg, source, reg or get_registry())
     return cfg
 
 
+def _reference_ok(ref: str, reg: Registry) -> bool:
+    """An experiment reference (``training``, ``sources``): a registered ID or an existing .toml file."""
+    if ref in reg.entries["experiment"]:
+        return True
+    try:
+        return ref.endswith(".toml") and Path(ref).is_file()
+    except OSError:
+        return False
+
+
+def _unknown(what: str, value: str, known) -> str:
+    known = sorted(known)
+    hint = difflib.get_close_matches(value, known, n=1)
+    return f"unknown {what} {value!r}" + (f"; did you mean {hint[0]!r}?" if hint else "") + f" (known: {', '.join(known) or 'none'})"
+
+
+def _model_cameras(model: str, source: str) -> tuple[str, set[str]]:
+    """(path shown, camera names) of ``robot.model``: 'builtin' or an MJCF file that must exist
+    and parse; the names include 'mounted' (tasks/scene.py adds it on the hand)."""
+    from xml.etree import ElementTree as ET
+
+    if model == "builtin":
+        path = Path(__file__).resolve().parents[1] / "tasks" / "panda" / "panda.xml"
+    else:
+        path = Path(os.path.expanduser(model))
+        try:
+            ok = path.is_file()
+        except OSError as exc:
+            raise ConfigError(f"{source}: robot.model: cannot read the robot model: {_os_reason(exc)} (got {_shown(model)})") from None
+        if not ok:
+            raise ConfigError(f"{source}: robot.model: no such robot model file (got {_shown(model)})")
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError, RecursionError) as exc:
+        if model == "builtin":  # the project's own file; never fails in an installed tree
+            return str(path), {"mounted"}
+        raise ConfigError(f"{source}: robot.model: not a readable MJCF XML file: {exc} (got {_shown(model)})") from None
+    return str(path), {el.get("name") for el in root.iter("camera") if el.get("name")} | {"mounted"}
+
+
 def _cross_checks(cfg, source: str, reg: Registry) -> None:
+    """What one field cannot check alone: the sections a ``kind`` needs, references to other
+    experiments, metrics, action spaces, the robot model and its cameras, physical consistency."""
+    from .results import EPISODE_COLUMNS
+
+    if cfg.kind == "evaluation" and cfg.evaluation is None:
+        raise ConfigError(f"{source}: evaluation: kind = 'evaluation' needs an [evaluation] section (got none)")
+    if cfg.kind in ("table", "figure") and not cfg.sources:
+        raise ConfigError(f"{source}: sources: kind = {cfg.kind!r} needs the experiment IDs it reads (got [])")
+    if cfg.training is not None and not _reference_ok(cfg.training, reg):
+        raise ConfigError(f"{source}: training: " + _unknown("experiment ID", cfg.training, reg.entries["experiment"]))
+    for i, ref in enumerate(cfg.sources):
+        if not _reference_ok(ref, reg):
+            raise ConfigError(f"{source}: sources.{i}: " + _unknown("experiment ID", ref, reg.entries["experiment"]))
+    dup_seeds = sorted({s for s in cfg.seeds if cfg.seeds.count(s) > 1})
+    if dup_seeds:
+        raise ConfigError(f"{source}: seeds: seed {dup_seeds[0]} is listed twice (got {_shown(cfg.seeds)})")
     names = [a.kind for a in cfg.action_spaces]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"{source}: action_spaces: {dup[0]!r} is listed twice")
+    registered = reg.names("action_space")
+    for name in cfg.robot.gripper.close_threshold_by_action_space:
+        if name not in registered:
+            raise ConfigError(f"{source}: robot.gripper.close_threshold_by_action_space.{name}: "
+                              + _unknown("action space", name, registered))
+    model_path, cameras = _model_cameras(cfg.robot.model, source)
+    if cfg.robot.camera not in cameras:
+        raise ConfigError(f"{source}: robot.camera: no camera {cfg.robot.camera!r} in {model_path} (cameras: "
+                          f"{', '.join(sorted(cameras))}) (got {cfg.robot.camera!r})")
+    for i, r in enumerate(cfg.randomizers):
+        cam = getattr(r, "camera", None)
+        if isinstance(cam, str) and cam not in cameras:
+            raise ConfigError(f"{source}: randomizers.{i}.camera: no camera {cam!r} in {model_path} (cameras: "
+                              f"{', '.join(sorted(cameras))}) (got {cam!r})")
+    if cfg.evaluation is not None:
+        for i, m in enumerate(cfg.evaluation.metrics):
+            if m not in EPISODE_COLUMNS:
+                raise ConfigError(f"{source}: evaluation.metrics.{i}: " + _unknown("metric", m, EPISODE_COLUMNS))
     if cfg.evaluation is not None:
         for field in ("action_scales", "ee_x_min"):
             for name, value in getattr(cfg.evaluation, field).items():
@@ -357,6 +482,8 @@ def apply_overrides(data: dict[str, Any], overrides, source: str, reg: Registry 
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw
+        except RecursionError:
+            raise ConfigError(f"--set {key.strip()}: value nested too deeply (got {raw[:40]!r}...)") from None
         parts = key.strip().split(".")
         node, sub = data, model
         for i, part in enumerate(parts):

@@ -15,3 +15,17 @@ class ConfigError(ActionbenchError):
 
 class ResultsError(ActionbenchError):
     """A results folder is corrupted or incomplete; the message names the file."""
+
+
+class CheckpointError(ActionbenchError, ValueError):
+    """A checkpoint or exported policy is unreadable, corrupted or does not fit what it is
+    used for (task, action space, observation shapes); the message names the file."""
+
+
+class OutputError(ActionbenchError):
+    """An output path cannot be written (not a regular file or folder, or an OS error);
+    the message names the path. Nothing is left half-written."""
+
+
+class LockError(ActionbenchError):
+    """A results folder is being written by another process (its lock names the holder)."""

@@ -22,24 +22,60 @@ def _umask() -> int:
 _FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp alone gives 0600
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and rename."""
+def check_output_file(path: str | Path) -> Path:
+    """``path`` if a file may be written there: nothing there yet or a regular file (a link
+    is followed). A folder, a device node, a FIFO or a socket is refused with
+    :class:`~actionbench.core.errors.OutputError`: an atomic write renames its temporary
+    file over whatever the path names, so writing ``/dev/null`` would replace the device."""
+    import stat
+
+    from .errors import OutputError
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return path
+    except OSError as exc:
+        raise OutputError(f"{path}: cannot write here: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise OutputError(f"{path}: is a folder; a file path is expected here")
+    if not stat.S_ISREG(st.st_mode):
+        what = ("a character device" if stat.S_ISCHR(st.st_mode) else "a block device" if stat.S_ISBLK(st.st_mode)
+                else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "a special file")
+        raise OutputError(f"{path}: is {what}, not a regular file; refusing to write over it (pass a file path)")
+    return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and rename.
+    Only a new or regular file is written (:func:`check_output_file`); an OS error (read-only,
+    permission, no space, name too long) is an OutputError naming the path, and no temporary
+    file is left behind."""
+    from .errors import OutputError
+
+    path = check_output_file(path)
+    tmp = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:64]}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(tmp, _FILE_MODE)
+        check_output_file(path)  # nothing special appeared there meanwhile
         os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+        tmp = None
+    except OSError as exc:
+        where = exc.filename if exc.filename and exc.filename != tmp else path
+        raise OutputError(f"{where}: cannot write: {exc.strerror or exc}") from None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

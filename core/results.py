@@ -29,7 +29,7 @@ EPISODE_COLUMNS: tuple[str, ...] = (
 
 #: episode columns added after episode tables existed: a table without one still reads (the
 #: column as NaN, "not measured"), so results written by an older actionbench stay readable.
-#: ``net_displacement_m`` (seventh session): the cuboid's planar distance from its start to
+#: ``net_displacement_m`` (since 2026-12-13): the cuboid's planar distance from its start to
 #: where the episode ends, beside ``pushed_distance_m``, its path length, which shaking fills.
 LATER_EPISODE_COLUMNS: tuple[str, ...] = ("net_displacement_m",)
 

@@ -15,6 +15,7 @@ from pydantic import Field
 
 from actionbench.core import ResetSample, Task, TaskParams
 from actionbench.core.arrays import namespace
+from actionbench.core.params import OrderedRange
 
 from .common import cuboid, floor_and_light, joint_features, out_of_bounds, place_box, uniform, yaw_quat
 from .scene import robot_contact_sensors
@@ -31,13 +32,13 @@ class PickInfo(NamedTuple):
 class PandaPickCuboidParams(TaskParams):
     kind: Literal["PandaPickCuboid"] = "PandaPickCuboid"
     episode_seconds: float = Field(6.0, gt=0, description="Training episode length [s] (150 steps at 25 Hz).")
-    target_height: float = Field(0.2, description="Height of the lift target above the floor [m].")
+    target_height: float = Field(0.2, gt=0, description="Height of the lift target above the floor [m] (> 0).")
     success_threshold: float = Field(0.03, gt=0, description="Success when |box z - target_height| < this [m] (17-23 cm).")
-    ee_x: tuple[float, float] = Field((0.55, 0.59), description="Start TCP x range [m].")
-    ee_y: tuple[float, float] = Field((-0.01, 0.01), description="Start TCP y range [m].")
-    ee_z: tuple[float, float] = Field((0.195, 0.205), description="Start TCP z range [m].")
-    box_dx: tuple[float, float] = Field((-0.05, 0.05), description="Cuboid x offset from the start TCP x [m].")
-    box_y: tuple[float, float] = Field((-0.1, 0.1), description="Cuboid start y [m].")
+    ee_x: OrderedRange = Field((0.55, 0.59), description="Start TCP x range [m].")
+    ee_y: OrderedRange = Field((-0.01, 0.01), description="Start TCP y range [m].")
+    ee_z: OrderedRange = Field((0.195, 0.205), description="Start TCP z range [m].")
+    box_dx: OrderedRange = Field((-0.05, 0.05), description="Cuboid x offset from the start TCP x [m].")
+    box_y: OrderedRange = Field((-0.1, 0.1), description="Cuboid start y [m].")
     guided_reset_prob: float = Field(
         0.05, ge=0, le=1,
         description="Training: probability of starting with the cuboid already grasped (the reference's guided "
@@ -52,7 +53,7 @@ class PandaPickCuboidParams(TaskParams):
     w_no_floor_collision: float = 0.25
     w_lifted: float = 0.5
     w_success: float = 2.0
-    lifted_height: float = Field(0.05, description="Box z above which the 'lifted' bonus counts [m].")
+    lifted_height: float = Field(0.05, ge=0, description="Box z above which the 'lifted' bonus counts [m].")
     reach_threshold: float = Field(0.012, gt=0, description="Gripper-box distance that latches 'reached' [m].")
     joint_noise_std: float = Field(0.1, ge=0, description="Std of the noise on q and qdot in _prop.")
     ee_height_noise_std: float = Field(0.01, ge=0, description="Std of the noise on the EE height in _prop [m].")

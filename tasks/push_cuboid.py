@@ -13,6 +13,7 @@ from pydantic import Field
 
 from actionbench.core import ResetSample, Task, TaskParams
 from actionbench.core.arrays import namespace
+from actionbench.core.params import OrderedRange
 
 from .common import cuboid, floor_and_light, joint_features, out_of_bounds, place_box, uniform, yaw_quat
 from .metrics import planar_step
@@ -32,10 +33,10 @@ class PushInfo(NamedTuple):
 class PandaPushCuboidParams(TaskParams):
     kind: Literal["PandaPushCuboid"] = "PandaPushCuboid"
     episode_seconds: float = Field(12.0, gt=0, description="Episode length [s] (300 steps at 25 Hz).")
-    ee_x: tuple[float, float] = Field((0.55, 0.59), description="Start TCP x range [m].")
-    ee_y: tuple[float, float] = Field((-0.02, 0.02), description="Start TCP y range [m].")
-    ee_z: tuple[float, float] = Field((0.195, 0.205), description="Start TCP z range [m].")
-    box_yaw: tuple[float, float] = Field((-0.8, 0.8), description="Cuboid start yaw range [rad].")
+    ee_x: OrderedRange = Field((0.55, 0.59), description="Start TCP x range [m].")
+    ee_y: OrderedRange = Field((-0.02, 0.02), description="Start TCP y range [m].")
+    ee_z: OrderedRange = Field((0.195, 0.205), description="Start TCP z range [m].")
+    box_yaw: OrderedRange = Field((-0.8, 0.8), description="Cuboid start yaw range [rad].")
     w_displacement: float = 5.0
     w_distance: float = 0.5
     w_floor: float = 0.1

@@ -1,4 +1,5 @@
-"""Inputs of the speed benchmarks (benchmarks/*.py) that decide what a figure means.
+"""Inputs of the benchmarks (benchmarks/*.py), the probes (benchmarks/probes/*.py) and the
+ablation (``actionbench ablate``) that decide what a figure means.
 
 The benchmarks themselves run on the GPU and assert no speed; what is tested here is that
 the actions they feed are the ones their tables say."""
@@ -12,8 +13,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", ROOT / "benchmarks" / f"{name}.py")
+def _load(name, folder="benchmarks"):
+    spec = importlib.util.spec_from_file_location(f"_bench_{name}", ROOT / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -88,7 +89,9 @@ def test_per_space_summary_takes_the_median_and_compares_within_one_kind(env_thr
 
 @pytest.fixture(scope="module")
 def ablation():
-    return _load("transfer_gap_ablation")
+    from actionbench.plugins.report import ablation
+
+    return ablation
 
 
 def test_ablation_variants_change_what_they_say(ablation):
@@ -181,9 +184,38 @@ def test_throughput_parts_parse_envs_batched_seeds_and_variants():
 
 
 def test_twin_float_sensitivity_sets_only_the_isa_cap():
-    flags = _load("twin_float_sensitivity").xla_flags
+    flags = _load("twin_float_sensitivity", "benchmarks/probes").xla_flags
     assert flags("", "native") == ""
     assert flags("--xla_force_host_platform_device_count=2", "AVX2") == (
         "--xla_force_host_platform_device_count=2 --xla_cpu_max_isa=AVX2")
     assert flags("--xla_cpu_max_isa=AVX --foo=1", "native") == "--foo=1"  # a cap from outside is replaced
     assert flags("--xla_cpu_max_isa=AVX", "SSE4_2") == "--xla_cpu_max_isa=SSE4_2"
+
+
+def test_ablation_variant_selection_and_table(ablation, tmp_path):
+    """``actionbench ablate``'s variant list (``--no-sim``, ``--variant I``) and its report table:
+    one row per variant, the task's headline column, the numbers in the CSV."""
+    from actionbench.core.errors import ActionbenchError
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.report.tables import write_table
+
+    assert ablation.select_variants() == ablation.TWIN_VARIANTS + ablation.SIM_VARIANTS
+    assert all(v[1] == "twin" for v in ablation.select_variants(no_sim=True))
+    assert [v[0] for v in ablation.select_variants([0, 8])] == ["twin (protocol)", "sim (training action space)"]
+    with pytest.raises(ActionbenchError, match="0-8"):
+        ablation.select_variants([9])
+
+    rows = [{"termination": "success", "success": 1, "jerk_mean": 17.0, "cube_collision_steps": 3},
+            {"termination": "timeout", "success": 0, "jerk_mean": 19.0, "cube_collision_steps": 5}]
+    s = ablation.summarize(rows, "PandaPickCuboid")
+    assert s["success_mean"] == 0.5 and s["terminations"] == {"success": 1, "timeout": 1} and s["headline"] == "success_mean"
+    s.update(variant="twin (protocol)", scale=0.2, base=None)
+    cfg, _ = load_experiment("table-real-pick")
+    t = ablation.ablation_table(cfg, "joint_velocity", [s], manifest="m.json")
+    paths = write_table(t, tmp_path)
+    md = paths["ablation-joint_velocity.md"].read_text()
+    assert "| twin (protocol) | 0.2 | – | 2 | 50.0 |" in md and "success 1, timeout 1" in md
+    assert "success_mean" in paths["ablation-joint_velocity.csv"].read_text().splitlines()[0]
+    push, _ = load_experiment("table-real-push")
+    header = ablation.ablation_table(push, "joint_velocity", [], manifest="m.json").columns
+    assert "path" in [c.key for c in header] and "success" not in [c.key for c in header]

@@ -39,11 +39,11 @@ def test_base_is_valid(tmp_path):
 
 # (toml text appended/replacing, expected fragments of the message)
 BAD = [
-    ("wrong_type_scale", BASE.replace("scale = 1.0", 'scale = "fast"'), ["action_spaces.0.joint_velocity.scale", "'fast'"]),
+    ("wrong_type_scale", BASE.replace("scale = 1.0", 'scale = "fast"'), ["action_spaces.0.scale", "'fast'"]),
     ("negative_scale", BASE.replace("scale = 1.0", "scale = -1.0"), ["scale", "greater than 0", "-1.0"]),
     ("zero_scale", BASE.replace("scale = 1.0", "scale = 0"), ["scale", "greater than 0"]),
     ("unknown_top_key", BASE + "\nbogus = 1\n", ["bogus", "unknown key"]),
-    ("unknown_task_key", BASE.replace('kind = "PandaPickCuboid"', 'kind = "PandaPickCuboid"\nlift = 3'), ["task.PandaPickCuboid.lift", "unknown key"]),
+    ("unknown_task_key", BASE.replace('kind = "PandaPickCuboid"', 'kind = "PandaPickCuboid"\nlift = 3'), ["task.lift", "unknown key"]),
     ("unknown_action_space", BASE.replace('kind = "joint_velocity"', 'kind = "joint_velocty"'), ["action_spaces.0", "joint_velocty", "did you mean 'joint_velocity'"]),
     ("unknown_task", BASE.replace('kind = "PandaPickCuboid"', 'kind = "PandaPickCube"'), ["task", "PandaPickCube", "did you mean 'PandaPickCuboid'"]),
     ("unknown_kind", BASE.replace('kind = "training"', 'kind = "trainning"'), ["kind", "trainning"]),
@@ -71,7 +71,7 @@ BAD = [
     ("eval_scale_nonpositive", BASE + '\n[evaluation]\n[evaluation.backend]\nkind = "twin"\n[evaluation.action_scales]\njoint_velocity = 0\n', ["evaluation.action_scales.joint_velocity", "> 0"]),
     ("eval_unknown_backend", BASE + '\n[evaluation]\n[evaluation.backend]\nkind = "rael"\n', ["evaluation.backend", "rael", "did you mean 'real'"]),
     ("eval_trials_zero", BASE + '\n[evaluation]\ntrials = 0\n[evaluation.backend]\nkind = "twin"\n', ["evaluation.trials", "greater than 0"]),
-    ("dx_workspace_order", BASE.replace('kind = "joint_velocity"\nscale = 1.0', 'kind = "ee_pose_increment"\nworkspace_x = [0.8, 0.2]'), ["workspace_x", "lower bound"]),
+    ("dx_workspace_order", BASE.replace('kind = "joint_velocity"\nscale = 1.0', 'kind = "ee_pose_increment"\nworkspace_x = [0.8, 0.2]'), ["action_spaces.0.workspace_x", "must be below"]),
     ("dq_base_enum", BASE.replace('kind = "joint_velocity"\nscale = 1.0', 'kind = "joint_position_increment"\nbase = "ctrl"'), ["base", "'ctrl'"]),
     ("task_episode_negative", BASE.replace('kind = "PandaPickCuboid"', 'kind = "PandaPickCuboid"\nepisode_seconds = -6'), ["episode_seconds", "greater than 0"]),
     ("guided_prob_range", BASE.replace('kind = "PandaPickCuboid"', 'kind = "PandaPickCuboid"\nguided_reset_prob = 1.5'), ["guided_reset_prob", "1.5"]),

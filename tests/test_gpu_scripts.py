@@ -169,8 +169,8 @@ def _bg(*args, bg: Path, out: Path, timeout=60):
 
 
 def test_background_job_outlives_its_call_and_each_wait_brings_back_its_state(tmp_path):
-    """The device tool kills what a call leaves running; a job started by ``bg.sh start`` is in
-    its own session and runs on. Each wait returns the log since the last one and the results
+    """A batch host may kill what a command leaves running in its process group; a job started
+    by ``bg.sh start`` is in a process group of its own (setsid) and runs on. Each wait returns the log since the last one and the results
     packed so far; once the job has ended, what it wrote to its OUT and its exit status."""
     import signal
     import tarfile
@@ -232,7 +232,7 @@ def test_background_job_killed_without_status_is_reported_and_its_results_still_
     (run / "checkpoints" / "ckpt_0001.npz").write_bytes(b"ckpt")
     r = _bg("start", "sleep 60", bg=bg, out=tmp_path / "out0")
     assert r.returncode == 0, r.stderr
-    os.killpg(int((bg / "pid").read_text()), signal.SIGKILL)  # the job's whole session, as the OOM killer might
+    os.killpg(int((bg / "pid").read_text()), signal.SIGKILL)  # the job's whole process group, as the OOM killer might
     time.sleep(0.5)
     r = _bg("wait", "5", str(res), "exp", bg=bg, out=tmp_path / "out1")
     assert r.returncode == 1 and "gone" in r.stderr

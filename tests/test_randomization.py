@@ -422,14 +422,14 @@ def test_cuboid_mass_keeps_the_derived_masses_consistent(push_spec):
 @pytest.mark.slow
 def test_pressed_heavy_cuboids_stay_on_the_floor():
     """Regression (MJX-Warp, push, every randomizer on, seed 0's worlds): the scripted
-    press-and-push of ``benchmarks/push_contact_probe.py`` presses the cuboid between the
+    press-and-push of ``benchmarks/probes/push_contact_probe.py`` presses the cuboid between the
     fingers and the floor, then sweeps into it. With the derived masses stale 7 of these 8
     worlds ended, the cuboid moving up to 33 m in one step (``--stale-derived-masses``);
     now none ends, no step moves it more than 5 cm, and every cuboid is pushed."""
     import sys
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "probes"))
     from push_contact_probe import press_and_push
 
     from actionbench.plugins.backends.mjx_env import MJXEnv

@@ -173,7 +173,7 @@ def test_checkpoint_selection_from_a_results_tree(tmp_path, pick):
 def test_eval_video_writes_an_mp4(tmp_path, pick):
     import cv2
 
-    from actionbench.plugins.report.video import record_episode_video
+    from actionbench.plugins.report.reproduce import record_episode_video
 
     cfg, _ = pick
     run = extra_runs(cfg)[0]

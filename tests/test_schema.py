@@ -26,8 +26,12 @@ def test_every_package_folder_is_listed_in_pyproject():
     mapping = cfg["tool"]["setuptools"]["package-dir"]
     found = set()
     for pkg, folder in mapping.items():
-        for init in (ROOT / folder).rglob("__init__.py"):
-            rel = init.parent.relative_to(ROOT / folder)
+        # Every folder, code or data: setuptools warns about a data folder (shipped policies,
+        # experiment files) that Python could import as a namespace package but `packages` lacks.
+        for sub in [ROOT / folder, *(ROOT / folder).rglob("*")]:
+            if not sub.is_dir() or sub.name == "__pycache__" or any(part.startswith(".") for part in sub.parts[len(ROOT.parts):]):
+                continue
+            rel = sub.relative_to(ROOT / folder)
             found.add(".".join([pkg, *rel.parts]) if rel.parts else pkg)
     assert found <= listed, f"packages missing from pyproject: {sorted(found - listed)}"
 

@@ -65,11 +65,11 @@ def test_bad_robot_inputs(tmp_path, pick_cfg):
     bad = dict(base, robot={**base["robot"], "model": str(tmp_path / "nope.xml")})
     p = tmp_path / "a.toml"
     p.write_text(tomli_w.dumps(bad))
-    with pytest.raises(ConfigError, match="robot.model: robot model file does not exist"):
+    with pytest.raises(ConfigError, match=r"a.toml: robot.model: no such robot model file"):  # refused at validation
         make_env_spec(load_config(p), "joint_velocity")
     bad = dict(base, robot={**base["robot"], "camera": "front"})
     p.write_text(tomli_w.dumps(bad))
-    with pytest.raises(ConfigError, match="robot.camera: camera 'front' is not in model"):
+    with pytest.raises(ConfigError, match=r"a.toml: robot.camera: no camera 'front' in .*panda.xml"):
         make_env_spec(load_config(p), "joint_velocity")
 
 

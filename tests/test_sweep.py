@@ -250,7 +250,7 @@ def ray_cluster():
 
     saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "ACTIONBENCH_JAX_CACHE")}
     # the workers import the run functions of _sweep_helpers by name, and real training runs
-    # there use the test session's persistent compilation cache
+    # there use the tests' persistent compilation cache
     os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE)] + ([saved["PYTHONPATH"]] if saved["PYTHONPATH"] else []))
     os.environ["ACTIONBENCH_JAX_CACHE"] = str(CACHE)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
-# Run one long device job in the background and look in on it with short calls, so that a
-# machine taken back mid-call loses only the minutes since the last look, not the whole job
-# (the device tool returns nothing of a call it cuts; four sessions lost their work that way).
+# Run one long GPU job in the background and look in on it with short commands, so that a
+# job pre-empted mid-command loses only the minutes since the last look, not the whole job
+# (a batch host may return nothing of a command it cuts).
 #
-#   bg.sh start 'COMMAND'            start COMMAND in a new process session (the tool kills what
-#                                    a call leaves running, except such a one) with OUT=$BG_DIR/out
+#   bg.sh start 'COMMAND'            start COMMAND in a process group of its own (setsid: a host
+#                                    that kills what a command leaves running spares it) with OUT=$BG_DIR/out
 #   bg.sh wait SECONDS [RES TAG]     wait until the job ends or SECONDS pass; print the log since
 #                                    the last wait and the last metrics row of each run under RES;
 #                                    copy the log to $OUT/bg.log; while the job runs, pack RES into
@@ -13,7 +13,7 @@
 #                                    ended, copy what the job wrote to its OUT into $OUT and exit
 #                                    with the job's status (0 while it still runs)
 #
-# On the device (docs/gpu-runbook.md), back to back: the machine stays warm 30 s after a call.
+# On a batch-job GPU host (docs/gpu.md), one command after another:
 #   c3:  ... setup.sh && bash benchmarks/gpu/bg.sh start 'EXP=fig-pick-sim SPACES=joint_velocity STEPS=15000000 BUDGET_S=1500 bash benchmarks/gpu/train.sh' \
 #          && bash benchmarks/gpu/bg.sh wait 240 /tmp/results fig-pick-sim
 #   c4+: source /tmp/abenv && bash benchmarks/gpu/bg.sh wait 240 /tmp/results fig-pick-sim

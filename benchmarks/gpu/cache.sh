@@ -1,15 +1,15 @@
 #!/usr/bin/env bash
-# Carry the GPU machine's compilation caches from one device session to the next, so that a
+# Carry a GPU host's compilation caches from one job to a fresh host, so that a
 # fresh machine's first training call does not spend ~130 s compiling (2026-12-14: 153 s to
 # the first evaluation on a fresh H100, ~20 s on the warm one with its caches).
-#   bash benchmarks/gpu/cache.sh pack          # on the machine, in the session's last call:
+#   bash benchmarks/gpu/cache.sh pack          # on the host, in the last job:
 #                                              #   XLA's persistent cache + Warp's kernel cache
 #                                              #   -> $OUT/gpucache.part.* (15 MiB parts)
 #   bash benchmarks/gpu/cache.sh unpack DIR    # on a fresh machine, before any work: DIR holds
 #                                              #   the parts, carried (e.g. .gpucache, git-ignored)
 # The caches hit only for the same card kind, jax/XLA, CUDA and code (each entry is keyed on
 # them); a miss costs nothing but the unpacking. MAX_PARTS (default 4) bounds what comes back:
-# the device tool returns at most 8 files of 16 MiB, and a call carries at most 64 MiB.
+# a batch host may return only a few files of bounded size per job.
 set -euo pipefail
 JAXCACHE=${ACTIONBENCH_JAX_CACHE:-/tmp/jaxcache}
 warp_cache() {  # Warp's kernel cache folder (its default under ~/.cache/warp/<version>)

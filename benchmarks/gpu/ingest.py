@@ -1,14 +1,14 @@
-"""Bring a device call's training results (``results-<tag>.tar.gz`` from train.sh) into the repo.
+"""Bring a GPU job's training results (``results-<tag>.tar.gz`` from train.sh) into the repo.
 
     python3 benchmarks/gpu/ingest.py /path/to/results-fig-pick-sim.tar.gz --why short --ship   # in the project venv
 
 For every finished run in the tarball (it has ``DONE``), its record (``manifest.json``,
 ``metrics.csv``, ``DONE``) replaces the one under ``docs/runs/seed0/<exp>/train/<space>/seed<k>/``;
 the record it replaces moves to ``docs/runs/superseded/<why>-<date>/`` (never deleted: the
-README's history cites them). ``--ship`` also copies seed 0's exported policy to
+docs cite them). ``--ship`` also copies seed 0's exported policy to
 ``plugins/policies/shipped/<Task>/<space>.npz``. Unfinished runs (no ``DONE``) go, with the
 checkpoint train.sh packed for them (``resume-<tag>.tar.part-NN`` beside the tarball), to ``.resume/<exp>/`` (git-ignored), from where
-``RESUME=.resume/<exp> bash benchmarks/gpu/train.sh`` continues them in a later session.
+``RESUME=.resume/<exp> bash benchmarks/gpu/train.sh`` continues them in a later job.
 
 A run that trained fewer env steps than the record it would replace is refused (``--force``
 overrides): a shorter rerun is not an improvement. The commands that rebuild the reports from

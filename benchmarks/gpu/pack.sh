@@ -1,6 +1,6 @@
 # Sourced by train.sh and train_parallel.sh: export a run's policy and pack the small
-# files of a results tree for the device tool (at most 8 files of at most 16 MiB come
-# back, so not the 5.6 MB training checkpoints or TensorBoard events, except the newest one
+# files of a results tree into one file (a batch host may return only a few files of
+# bounded size, so not the 5.6 MB training checkpoints or TensorBoard events, except the newest one
 # of a run that did not finish).
 
 export_run() {  # export_run RUN_DIR: float16 policy of the newest checkpoint -> RUN_DIR/policy.npz
@@ -8,7 +8,7 @@ export_run() {  # export_run RUN_DIR: float16 policy of the newest checkpoint ->
 }
 
 resume_kit() {  # resume_kit RES: the newest checkpoint of each unfinished run (no DONE), 64 MiB at most
-  # A run cut by the call's limit resumes from it in a later session (train.sh RESUME=...),
+  # A run cut by the job's limit resumes from it in a later job (train.sh RESUME=...),
   # not only on the same warm machine: the checkpoints of a batch of 10 seeds (5.6 MB each) fit.
   local total=0 f sz
   (cd "$1" && for ck in $(find . -type d -name checkpoints | sort); do

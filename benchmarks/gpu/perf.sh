@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The training-speed batch of issue #9 in one device call (after setup.sh), most telling
+# The training-speed batch of issue #9 in one job (after setup.sh), most telling
 # first, each step under its own time limit, everything packed into ONE file for the trip
 # back ($OUT/results-perf.tar.gz: the logs and JSON of every step, even of a step cut by
-# its limit; the device tool returns at most 8 files):
+# its limit; a batch host may return only a few files):
 #   1. encoder_variants.py: the encoders' value+grad on a minibatch and the policy pass,
 #      float32 / bfloat16 / space-to-depth strided convs (ENC_S, default 120 s);
 #   2. ppo_step_breakdown.py: one training step = env + policy + store + coupling (rollout) + learn (shift in it),
@@ -14,7 +14,7 @@
 #   PLAYGROUND_S (default 300 s): on a fresh machine (cold compilation cache) an ours part needs
 #   ~50-60 s and Playground more than 150 s (cut at 150 s while compiling on 2026-12-14, twice;
 #   121 s in all on a machine that had compiled it once). An even split of the budget (62 s each
-#   for 5 parts, seventh session) timed every part out while compiling.
+#   for 5 parts, 2026-12-13) timed every part out while compiling.
 # PERF_STEPS="encoders throughput seeds" runs only the steps named (default: all; seeds also needs SEED_S).
 # TINY=1 runs each step's --tiny CPU check instead (ABENV=/dev/null to skip /tmp/abenv).
 set -uo pipefail
@@ -40,8 +40,8 @@ step throughput "${THROUGHPUT_S:-200}" python3 benchmarks/train_throughput.py $T
   --parts ${PARTS:-ours:1024:s2d ours:1024:bf16s2d ours:4096:bf16s2d} --budget-s $(( ${THROUGHPUT_S:-200} - 10 )) \
   --part-timeout "${PART_S:-150}" --playground-timeout "${PLAYGROUND_S:-300}" \
   --playground-steps 1500000 --playground-evals 4
-# 4. (only with SEED_S=...) seed_compile.py: what seeds 1 and 2 of a randomized config cost
+# 4. (only with SEED_S=...) probes/seed_compile.py: what seeds 1 and 2 of a randomized config cost
 #    before they train, now that they reuse seed 0's compiled trainer (~2-3 min on a GPU).
-[ -n "${SEED_S:-}" ] && step seeds "$SEED_S" python3 benchmarks/seed_compile.py $T
+[ -n "${SEED_S:-}" ] && step seeds "$SEED_S" python3 benchmarks/probes/seed_compile.py $T
 tar -czf "${OUT:-/tmp/out}/results-perf.tar.gz" -C "$(dirname "$DIR")" perf && rm -rf "$DIR"
 ls -la "${OUT:-/tmp/out}"

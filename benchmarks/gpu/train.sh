@@ -2,20 +2,20 @@
 # Train one experiment's action spaces one after another on the GPU, each for STEPS env
 # steps (paper: 15M pick, 20M push), export each run's policy (float16) and pack the small
 # files of the results tree (metrics, manifests, policies, DONE; not the 5.6 MB training
-# checkpoints or TensorBoard events) into $OUT/results-<tag>.tar.gz: the device tool
-# returns at most 8 files of at most 16 MiB.
+# checkpoints or TensorBoard events) into $OUT/results-<tag>.tar.gz: a batch host
+# may return only a few files of bounded size.
 #   EXP=fig-pick-sim SPACES="joint_velocity joint_position_increment" STEPS=5000000 BUDGET_S=540 bash benchmarks/gpu/train.sh
 # SEEDS="1 2 3" trains those seeds (each space of one seed, then the next seed; default: SEED, 0).
 # BATCH_SEEDS=K trains SEEDS K at a time in one process instead (`actionbench train --batch-seeds K`:
 # each space once for all the seeds, their worlds batched in one env; the same runs and records).
-# CPU check: ABENV=/dev/null OUT=/tmp/o EXTRA_ARGS="--set ppo.num_envs=4 ..." (see docs/gpu-runbook.md).
+# CPU check: ABENV=/dev/null OUT=/tmp/o EXTRA_ARGS="--set ppo.num_envs=4 ..." (see docs/gpu.md).
 set -uo pipefail
 source "${ABENV:-/tmp/abenv}"
 source "$(dirname "$0")/pack.sh"
 EXP=${EXP:-fig-pick-sim}; STEPS=${STEPS:-5000000}; SEED=${SEED:-0}; SEEDS=${SEEDS:-$SEED}; BUDGET_S=${BUDGET_S:-540}
 SPACES=${SPACES:-"joint_velocity joint_position_increment ee_pose_increment ee_pose_velocity"}
 RES=${RES:-/tmp/results}; TAG=${TAG:-$EXP}
-# RESUME=DIR: a results tree that came back from an earlier session (carried, e.g. .resume/<exp>);
+# RESUME=DIR: a results tree that came back from an earlier job (carried, e.g. .resume/<exp>);
 # its unfinished runs' checkpoints are copied in (never over this machine's newer files) and resume.
 if [ -n "${RESUME:-}" ] && [ -d "$RESUME" ]; then
   mkdir -p "$RES" && cp -rn "$RESUME"/. "$RES"/ && echo "resume from $RESUME: $(find "$RES" -name 'ckpt_*.npz' | wc -l) checkpoint(s)"

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Train several runs at once on one GPU, each in its own process, then export each run's
 # policy (float16) and pack the small files of the results tree into
-# $OUT/results-<tag>.tar.gz, as train.sh does. Measured (docs/gpu-runbook.md): four
+# $OUT/results-<tag>.tar.gz, as train.sh does. Measured (docs/measurements.md): four
 # processes give about what one process gives in all (H200: ~29k env steps/s; H100: ~37k
 # vs 36.8k alone); the card time-slices. Use it when several short runs must come back
 # from one call, train.sh for one long run. Each process is cut at BUDGET_S; a cut run

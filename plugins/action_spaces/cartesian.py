@@ -15,10 +15,11 @@ from __future__ import annotations
 
 from typing import Literal, Optional
 
-from pydantic import Field, model_validator
+from pydantic import Field
 
 from actionbench.core import ActionSpace, ActionSpaceParams, ArmCommand
 from actionbench.core.arrays import namespace
+from actionbench.core.params import Bounds
 
 from .joint import clip_joint_positions, clip_joint_velocities
 
@@ -52,21 +53,13 @@ class _CartesianParams(ActionSpaceParams):
     max_rot_step: float = Field(0.1, gt=0, description="Cap on the rotation increment per step [rad].")
     max_tilt: float = Field(0.35, gt=0, description="Max angle of the tool z axis from straight down [rad].")
     q7_limit: float = Field(2.9, gt=0, description="|q7| bound of the redundancy parameter [rad].")
-    workspace_x: tuple[float, float] = Field((0.25, 0.77), description="Bounds of the end-effector target x [m].")
-    workspace_y: tuple[float, float] = Field((-0.32, 0.32), description="Bounds of the target y [m].")
-    workspace_z: tuple[float, float] = Field((0.02, 0.5), description="Bounds of the target z [m].")
+    workspace_x: Bounds = Field((0.25, 0.77), description="Bounds of the end-effector target x [m] (low < high).")
+    workspace_y: Bounds = Field((-0.32, 0.32), description="Bounds of the target y [m] (low < high).")
+    workspace_z: Bounds = Field((0.02, 0.5), description="Bounds of the target z [m] (low < high).")
     base: Literal["previous_target", "measured"] = Field(
         "previous_target",
         description="Translation base: the integrated Cartesian target (reference sim) or the measured EE (real robot).",
     )
-
-    @model_validator(mode="after")
-    def _bounds(self):
-        for name in ("workspace_x", "workspace_y", "workspace_z"):
-            lo, hi = getattr(self, name)
-            if lo >= hi:
-                raise ValueError(f"{name}: lower bound {lo} must be below upper bound {hi}")
-        return self
 
 
 class _CartesianBase(ActionSpace):

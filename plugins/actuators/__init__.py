@@ -5,28 +5,20 @@ from __future__ import annotations
 from typing import Literal
 from xml.etree import ElementTree as ET
 
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from actionbench.core import Actuator, ActuatorParams, hookimpl
+from actionbench.core.params import JointVector
 
 KP = (1000.0, 1000.0, 750.0, 750.0, 300.0, 300.0, 300.0)
 KV = (20.0, 20.0, 4.0, 4.0, 2.0, 2.0, 2.0)
 
 
-def _check_seven(v, info):
-    if len(v) != 7:
-        raise ValueError(f"{info.field_name} needs 7 values, one per arm joint (got {len(v)})")
-    if any(x < 0 for x in v):
-        raise ValueError(f"{info.field_name} values must be >= 0")
-    return v
-
-
 class PDPositionParams(ActuatorParams):
     kind: Literal["pd_position"] = "pd_position"
-    kp: tuple[float, ...] = Field(KP, description="Stiffness per joint [N m/rad].")
-    kv: tuple[float, ...] = Field(KV, description="Damping per joint [N m s/rad].")
-    force_limit: tuple[float, ...] = Field((100.0,) * 4 + (12.0,) * 3, description="Torque limit per joint [N m].")
-    check_seven = field_validator("kp", "kv", "force_limit")(_check_seven)
+    kp: JointVector = Field(KP, description="Stiffness per joint [N m/rad] (7 values >= 0).")
+    kv: JointVector = Field(KV, description="Damping per joint [N m s/rad] (7 values >= 0).")
+    force_limit: JointVector = Field((100.0,) * 4 + (12.0,) * 3, description="Torque limit per joint [N m] (7 values >= 0).")
 
 
 class PDPosition(Actuator):
@@ -50,9 +42,8 @@ class PDPosition(Actuator):
 
 class PVelocityParams(ActuatorParams):
     kind: Literal["p_velocity"] = "p_velocity"
-    kv: tuple[float, ...] = Field(KV, description="Velocity gain per joint [N m s/rad].")
-    force_limit: tuple[float, ...] = Field((87.0,) * 4 + (12.0,) * 3, description="Torque limit per joint [N m].")
-    check_seven = field_validator("kv", "force_limit")(_check_seven)
+    kv: JointVector = Field(KV, description="Velocity gain per joint [N m s/rad] (7 values >= 0).")
+    force_limit: JointVector = Field((87.0,) * 4 + (12.0,) * 3, description="Torque limit per joint [N m] (7 values >= 0).")
 
 
 class PVelocity(Actuator):

@@ -62,6 +62,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .robot_io import Measurement, RobotIO  # noqa: E402
+from .twin_params import TwinParams  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +114,7 @@ class TwinRobotIO(RobotIO):
 
     Args:
       env_spec: the (task, action space) pairing; its ``mj_model`` is copied, never changed.
-      params: :class:`~actionbench.plugins.backends.twin.TwinParams` (defaults if None).
+      params: :class:`~actionbench.plugins.backends.twin_params.TwinParams` (defaults if None).
       render: render camera frames (``False``: ``Measurement.image`` is None; for tests
         and benchmarks of the controller alone).
       seed: seed of the sensor noise until :meth:`reset_scene` reseeds it per episode.
@@ -125,8 +126,6 @@ class TwinRobotIO(RobotIO):
     arm_passive_damping: float | None = 0.0
 
     def __init__(self, env_spec, params=None, *, render: bool = True, seed: int = 0):
-        from .twin import TwinParams
-
         self.spec = env_spec
         self.params = p = params if params is not None else TwinParams()
         self.ctrl_dt = float(env_spec.cfg.robot.ctrl_dt)
@@ -473,7 +472,7 @@ class TwinRobotIO(RobotIO):
         """The scene now, as arrays of its own: NumPy indexing of ``MjData``'s buffers
         gives views, which the next physics step would overwrite, so the protocol loop's
         step-to-step differences (pushed distance, the push reward's displacement) would
-        read 0 (they did, until 2026-12-13, sixth session)."""
+        read 0 (they did, until 2026-12-13)."""
         from .env_spec import scene_state_from
 
         d = self.data

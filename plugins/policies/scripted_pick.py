@@ -11,14 +11,15 @@ from actionbench.core import Policy, PolicyParams
 
 class ScriptedPickParams(PolicyParams):
     kind: Literal["scripted_pick"] = "scripted_pick"
-    hover_height: float = Field(0.30, description="Height above the cube for localization [m].")
+    hover_height: float = Field(0.30, gt=0, description="Height above the cube for localization [m].")
     grasp_height: float = Field(
         0.045,
+        gt=0,
         description="TCP height at which to grasp [m]. The reference robot used 0.065 in its own EE frame; in this "
         "project's Panda the TCP is at the pad centres, so 0.045 puts the pads on the cuboid's upper half and a lift to "
         "lift_height brings the cuboid centre above the 0.17 m success height.",
     )
-    lift_height: float = Field(0.2, description="TCP height to lift to [m].")
+    lift_height: float = Field(0.2, gt=0, description="TCP height to lift to [m].")
 
 
 class ScriptedPick(Policy):

@@ -44,6 +44,7 @@ from pydantic import AfterValidator, Field, model_validator
 from actionbench.core import Randomizer, RandomizerParams
 from actionbench.core.arrays import namespace
 from actionbench.core.errors import ConfigError
+from actionbench.core.params import FactorRange, ScaleRange, UnitRange
 
 from . import geometry as G
 from . import pixel_ops as P
@@ -217,8 +218,8 @@ MAX_ROBOT_GEOMS = 128
 class AppearanceParams(RandomizerParams):
     kind: Literal["appearance"] = "appearance"
     box_geom: str = Field("box", description="The cuboid geom.")
-    box_red: Range = Field((0.7, 1.0), description="Cuboid colour (U(lo, hi), 0, 0, 1) (reference 0.7-1; upstream 0.5-1).")
-    robot_grey: Range = Field((0.6, 1.0), description="Grey level U(lo, hi) of each visible robot geom.")
+    box_red: UnitRange = Field((0.7, 1.0), description="Cuboid colour (U(lo, hi), 0, 0, 1) (reference 0.7-1; upstream 0.5-1).")
+    robot_grey: UnitRange = Field((0.6, 1.0), description="Grey level U(lo, hi) of each visible robot geom.")
     robot_tint: float = Field(0.05, ge=0, le=0.5, description="Warm off-white tint U(0, v) per world: rgb = g (1, 1 - t/2, 1 - t).")
     robot_groups: tuple[int, ...] = Field((0, 1, 2), description="Geom groups that count as visible (the renderer's groups).")
 
@@ -273,7 +274,7 @@ class Appearance(_ModelRandomizer):
 
 class ActuatorGainsParams(RandomizerParams):
     kind: Literal["actuator_gains"] = "actuator_gains"
-    scale: Range = Field((0.9, 1.1), description="One scale U(lo, hi) per world on kp/kv of every actuator with a nonzero gain.")
+    scale: ScaleRange = Field((0.9, 1.1), description="One scale U(lo, hi) per world on kp/kv of every actuator with a nonzero gain (0 < lo <= hi).")
 
 
 class ActuatorGains(_ModelRandomizer):
@@ -321,8 +322,8 @@ class CuboidDynamicsParams(RandomizerParams):
     kind: Literal["cuboid_dynamics"] = "cuboid_dynamics"
     geom: str = Field("box", description="The cuboid geom (friction).")
     body: str = Field("box", description="The cuboid body (mass, inertia).")
-    friction_scale: Range = Field((1.0, 2.0), description="Sliding friction x U(lo, hi).")
-    mass_scale: Range = Field((1.0, 1.5), description="Mass and inertia x U(lo, hi) (one factor: a denser box).")
+    friction_scale: ScaleRange = Field((1.0, 2.0), description="Sliding friction x U(lo, hi) (0 < lo <= hi).")
+    mass_scale: ScaleRange = Field((1.0, 1.5), description="Mass and inertia x U(lo, hi) (one factor: a denser box; 0 < lo <= hi).")
 
 
 class CuboidDynamics(_ModelRandomizer):
@@ -336,7 +337,7 @@ class CuboidDynamics(_ModelRandomizer):
     a cuboid made up to 1.5x heavier has its centre of mass computed up to 1.5x too far out;
     pressed between a finger and the floor it then sinks in and is shot away (7 of 8
     scripted pushes, up to 33 m in one 40 ms step on MJX-Warp:
-    ``benchmarks/push_contact_probe.py --stale-derived-masses``). For a
+    ``benchmarks/probes/push_contact_probe.py --stale-derived-masses``). For a
     free body with no children both scale exactly with the mass factor (mass and inertia
     share it), so they are written here too: the result equals what ``mj_setConst`` gives
     for the scaled model (``tests/test_randomization.py``), and the same scripted pushes
@@ -396,7 +397,7 @@ class CuboidDynamics(_ModelRandomizer):
 class BaseAppearanceParams(RandomizerParams):
     kind: Literal["base_appearance"] = "base_appearance"
     geom: str = Field("white_base", description="The white base (paper sheet) geom of the push task.")
-    grey: Range = Field((0.8, 1.0), description="Base colour grey U(lo, hi).")
+    grey: UnitRange = Field((0.8, 1.0), description="Base colour grey U(lo, hi) (0 <= lo <= hi <= 1).")
     xy_offset: float = Field(0.02, ge=0, description="Base position offset U(-v, v) in x and y [m] (reference 0.02).")
 
 
@@ -437,9 +438,9 @@ class BaseAppearance(_ModelRandomizer):
 
 class ImageColorParams(RandomizerParams):
     kind: Literal["image_color"] = "image_color"
-    brightness: Range = Field((0.75, 2.0), description="Multiplicative brightness U(lo, hi), then clip.")
-    contrast: Range = Field((0.8, 1.2), description="Contrast factor U(lo, hi) around the per-channel image mean.")
-    saturation: Range = Field((0.8, 1.2), description="Saturation factor U(lo, hi) around the per-pixel gray.")
+    brightness: FactorRange = Field((0.75, 2.0), description="Multiplicative brightness U(lo, hi), then clip (0 <= lo <= hi).")
+    contrast: FactorRange = Field((0.8, 1.2), description="Contrast factor U(lo, hi) around the per-channel image mean (0 <= lo <= hi).")
+    saturation: FactorRange = Field((0.8, 1.2), description="Saturation factor U(lo, hi) around the per-pixel gray (0 <= lo <= hi).")
 
 
 class ImageColor(_ObservationRandomizer):

@@ -20,7 +20,7 @@ from typing import Any, Optional
 
 import click
 
-from actionbench.core.errors import ActionbenchError, ResultsError
+from actionbench.core.errors import ActionbenchError, ConfigError, ResultsError
 from actionbench.core.experiments import load_experiment
 from actionbench.core.provenance import atomic_write_json, atomic_write_text, manifest
 from actionbench.core.registry import get_registry
@@ -202,6 +202,10 @@ def _set_aside_if_stale(folder: Path, ident: dict) -> None:
 
 
 def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episodes, bar=None) -> Path:
+    if run.checkpoint is not None:  # a wrong or corrupted policy fails here, before any env is built
+        from actionbench.plugins.training.checkpoints import check_policy_fits
+
+        check_policy_fits(run.checkpoint, cfg, run.action_space)
     folder = eval_dir(out_root, cfg.id, backend.name, run.name)
     ident = run_identity(cfg, run, backend)
     _set_aside_if_stale(folder, ident)
@@ -244,10 +248,40 @@ def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episode
     return folder
 
 
+def parse_seeds(text: Optional[str]) -> Optional[list[int]]:
+    """``--seeds 0,1,2`` as integers >= 0, each once (a ConfigError naming the bad item)."""
+    if text is None:
+        return None
+    out: list[int] = []
+    for item in str(text).split(","):
+        item = item.strip()
+        if not item.isdigit():
+            raise ConfigError(f"--seeds {text!r}: {item!r} is not a seed; expected comma-separated integers >= 0, e.g. --seeds 0,1,2")
+        if int(item) in out:
+            raise ConfigError(f"--seeds {text!r}: seed {int(item)} is given twice")
+        out.append(int(item))
+    return out
+
+
+def check_episodes(cfg, n: Optional[int]) -> None:
+    """``--episodes N``: an integer with 1 <= N <= the protocol's trials."""
+    if n is None:
+        return
+    trials = cfg.evaluation.trials if cfg.evaluation is not None else None
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"--episodes {n!r}: must be an integer >= 1")
+    if trials is not None and n > trials:
+        raise ConfigError(f"--episodes {n}: the protocol of {cfg.id} has {trials} trials (evaluation.trials); pass 1 to {trials}")
+
+
 def reproduce_command(experiment_id, backend_name, checkpoints, seeds, out, train_first, episodes) -> None:
+    from actionbench.core.locks import acquire
+
     cfg, cfg_path = load_experiment(experiment_id)
     out = Path(out)
-    seed_list = [int(s) for s in seeds.split(",")] if seeds else None
+    seed_list = parse_seeds(seeds)
+    check_episodes(cfg, episodes)
+    lock = acquire(out / cfg.id, "evaluate")  # one reproduce/eval per experiment folder; freed on return  # noqa: F841
     if cfg.kind == "evaluation":
         _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seed_list, out, train_first, episodes)
     elif cfg.kind == "training":
@@ -280,11 +314,14 @@ def _reproduce_training(cfg, out: Path, train_first: bool, seeds) -> None:
                 f"{cfg.id} is a training experiment and {out / cfg.id / 'train'} has no runs; rerun with --train "
                 f"(or `actionbench sweep {cfg.id}` on a cluster)")
         return
+    from actionbench.core.locks import acquire_all, train_keys
     from actionbench.plugins.training.run import run_training
 
-    for a in cfg.action_spaces:
-        for s in seeds if seeds is not None else cfg.seeds:
-            run_training(cfg, a.kind, s, out)
+    seeds = seeds if seeds is not None else list(cfg.seeds)
+    with acquire_all(out / cfg.id, train_keys([a.kind for a in cfg.action_spaces], seeds)):  # as `actionbench train` does
+        for a in cfg.action_spaces:
+            for s in seeds:
+                run_training(cfg, a.kind, s, out)
 
 
 def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, train_first, n_episodes) -> None:
@@ -326,9 +363,15 @@ def eval_command(id_or_file, backend_name, action_space, policy, checkpoint, n_e
 
     from actionbench.plugins.backends.episode_loop import start_poses
 
+    from actionbench.core.locks import acquire
+
     cfg, cfg_path = load_experiment(id_or_file)
     if cfg.evaluation is None:
         raise ActionbenchError(f"{cfg_path}: evaluation: this experiment has no [evaluation] section")
+    check_episodes(cfg, n_episodes)
+    names = [a.kind for a in cfg.action_spaces]
+    if action_space and not policy and action_space not in names:
+        raise ActionbenchError(f"--action-space {action_space!r}: not one of experiment {cfg.id!r}'s action spaces ({', '.join(names)})")
     if policy:
         reg = get_registry()
         cls = reg.get("policy", policy)
@@ -336,20 +379,31 @@ def eval_command(id_or_file, backend_name, action_space, policy, checkpoint, n_e
     else:
         if not action_space:
             raise ActionbenchError("--action-space is required with a checkpoint policy")
-        from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
+        from actionbench.plugins.training.checkpoints import check_policy_fits, read_meta, shipped_policy_path
 
         ck = Path(checkpoint) if checkpoint else shipped_policy_path(cfg.task.kind, action_space)
         if not ck.exists():
             raise ActionbenchError(f"{ck}: no such checkpoint (train one with `actionbench train`)")
         seed = read_meta(ck).get("source", {}).get("seed") if ck.is_file() else None
         run = PolicyRun(trained_policy_name(action_space, seed or 0), action_space, seed, ck, "checkpoint")
+        check_policy_fits(ck, cfg, action_space)  # before the lock and any env: wrong task, action space, shapes
+    lock = acquire(Path(out) / cfg.id, "evaluate")  # one reproduce/eval per experiment folder; freed on return  # noqa: F841
     backend = backend_for(cfg, backend_name)
     episodes = start_poses(cfg)[: n_episodes or None]
     with tqdm(total=len(episodes), unit="trial") as bar:
         folder = evaluate_run(cfg, cfg_path, run, backend, Path(out), episodes, bar)
     click.echo(f"episodes written to {folder / 'episodes.csv'}")
     if video:
-        from actionbench.plugins.report.video import record_episode_video
-
         path = record_episode_video(cfg, run, episodes[0], Path(video))
         click.echo(f"video written to {path}")
+
+
+def record_episode_video(cfg, run, episode, out_path: Path) -> Path:
+    """``actionbench eval ... --video``: an MP4 of ``run``'s policy in one protocol episode on
+    the twin (:mod:`.video` renders and writes it)."""
+    from .video import record_video
+
+    spec = protocol_env_spec(cfg, run.action_space, "twin")
+    symbol = getattr(spec.action_space, "symbol", spec.action_space.name)
+    return record_video(spec, make_policy(run, spec), episode, out_path,
+                        label=f"{cfg.task.kind} | {run.name} ({symbol})", cfg_eval=cfg.evaluation)

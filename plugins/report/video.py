@@ -51,24 +51,23 @@ class _Recorder:
         self._io.close()
 
 
-def record_episode_video(cfg, run, episode, out_path: Path) -> Path:
+def record_video(spec, policy, episode, out_path: Path, *, label: str, cfg_eval) -> Path:
+    """Run ``policy`` for one protocol ``episode`` on the twin built from ``spec`` and write
+    the MP4 to ``out_path``. The caller builds the spec and the policy (``actionbench eval``:
+    :func:`~actionbench.plugins.report.reproduce.record_episode_video`), so this module needs
+    nothing of the evaluator's."""
     import cv2
 
     from actionbench.core.provenance import atomic_write_bytes
     from actionbench.plugins.backends.episode_loop import run_protocol_episodes
-    from actionbench.plugins.backends.twin import TwinParams
     from actionbench.plugins.backends.twin_io import TwinRobotIO
+    from actionbench.plugins.backends.twin_params import TwinParams
 
-    from .reproduce import make_policy, protocol_env_spec
-
-    ev = cfg.evaluation
-    spec = protocol_env_spec(cfg, run.action_space, "twin")
     rec = _Recorder(TwinRobotIO(spec, TwinParams()))
-    symbol = getattr(spec.action_space, "symbol", spec.action_space.name)
-    rec.label = f"{cfg.task.kind} | {run.name} ({symbol})"
+    rec.label = label
     records: list[dict] = []
     try:
-        run_protocol_episodes(spec, rec, make_policy(run, spec), [episode], records.append, backend="twin", cfg_eval=ev)
+        run_protocol_episodes(spec, rec, policy, [episode], records.append, backend="twin", cfg_eval=cfg_eval)
     finally:
         rec.close()
     outcome = "SUCCESS" if records and int(records[0]["success"]) else (records[0]["termination"].upper() if records else "?")

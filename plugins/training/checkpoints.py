@@ -26,6 +26,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from actionbench.core.errors import CheckpointError
 from actionbench.core.provenance import atomic_write_bytes
 
 CKPT_DIR = "checkpoints"
@@ -82,17 +83,71 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def read_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
-    """All arrays and the meta dict of a checkpoint or exported policy."""
-    with np.load(Path(path), allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files if k != _META}
-        meta = json.loads(bytes(z[_META]).decode()) if _META in z.files else {}
+_NOT_NPZ = ("not a checkpoint or exported policy: not an .npz archive (empty, truncated, corrupted, "
+            "or a file of another kind)")
+
+
+def _check_file(p: Path) -> None:
+    """CheckpointError unless ``p`` is a non-empty regular file that can be opened."""
+    try:
+        if p.is_dir():
+            raise CheckpointError(f"{p}: is a folder; a checkpoint or exported policy file (.npz) is expected here")
+        if not p.exists():
+            raise CheckpointError(f"{p}: no such checkpoint file")
+        if not p.is_file():
+            raise CheckpointError(f"{p}: not a regular file (a device, FIFO or socket), not a checkpoint")
+        if p.stat().st_size == 0:
+            raise CheckpointError(f"{p}: empty file (0 bytes), not a checkpoint or exported policy")
+    except OSError as exc:
+        raise CheckpointError(f"{p}: cannot read the checkpoint: {exc.strerror or type(exc).__name__}") from None
+
+
+def _open_npz(path: str | Path, read_arrays: bool) -> tuple[dict[str, np.ndarray], dict]:
+    """(arrays, meta) of an .npz, or CheckpointError naming the file and what is wrong. Never
+    unpickles: object arrays are refused (``allow_pickle=False``)."""
+    import zipfile
+
+    p = Path(path)
+    _check_file(p)
+    try:
+        if not zipfile.is_zipfile(p):
+            raise CheckpointError(f"{p}: {_NOT_NPZ}")
+        with np.load(p, allow_pickle=False) as z:
+            names = list(z.files)
+            arrays = {k: z[k] for k in names if k != _META} if read_arrays else {}
+            raw = z[_META] if _META in names else None
+    except CheckpointError:
+        raise
+    except OSError as exc:
+        raise CheckpointError(f"{p}: cannot read the checkpoint: {exc.strerror or exc}") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a corrupted archive raises
+        text = str(exc)
+        if "pickle" in text.lower() or "object arrays" in text.lower():
+            why = "holds an object (pickled) array; actionbench only loads plain numeric arrays"
+        elif isinstance(exc, (zipfile.BadZipFile, EOFError)) or "crc" in text.lower():
+            why = f"corrupted archive ({type(exc).__name__}: {text[:120]})"
+        else:
+            why = f"corrupted or not written by actionbench ({type(exc).__name__}: {text[:120]})"
+        raise CheckpointError(f"{p}: not a readable checkpoint or exported policy: {why}") from None
+    if raw is None:
+        raise CheckpointError(f"{p}: not a checkpoint or exported policy written by actionbench (no {_META} entry)")
+    try:
+        meta = json.loads(bytes(np.asarray(raw, dtype=np.uint8)).decode())
+    except (ValueError, TypeError, UnicodeDecodeError, RecursionError):
+        raise CheckpointError(f"{p}: corrupted checkpoint: its {_META} entry is not JSON") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{p}: corrupted checkpoint: its {_META} entry is not a JSON object")
     return arrays, meta
 
 
+def read_npz(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+    """All arrays and the meta dict of a checkpoint or exported policy (CheckpointError for a
+    file that is not one)."""
+    return _open_npz(path, True)
+
+
 def read_meta(path: str | Path) -> dict:
-    with np.load(Path(path), allow_pickle=False) as z:
-        return json.loads(bytes(z[_META]).decode()) if _META in z.files else {}
+    return _open_npz(path, False)[1]
 
 
 # -- train-state checkpoints ----------------------------------------------------------
@@ -165,7 +220,7 @@ def load_train_state(path: str | Path, template):
     """
     arrays, meta = read_npz(path)
     if meta.get("kind") != "train_state":
-        raise ValueError(f"{path}: not a training checkpoint (kind={meta.get('kind')!r})")
+        raise CheckpointError(f"{path}: not a training checkpoint (kind={meta.get('kind')!r})")
     return _unflatten_like(template, arrays, path, "checkpoint"), meta
 
 
@@ -183,19 +238,19 @@ def _unflatten_like(template, arrays: dict[str, np.ndarray], src, what: str, *, 
     for p, leaf in leaves:
         name = jax.tree_util.keystr(p)
         if name not in arrays:
-            raise ValueError(f"{src}: {what} has no leaf {name}")
+            raise CheckpointError(f"{src}: {what} has no leaf {name}")
         a = np.asarray(arrays[name])
         if cast is not None:
             a = a.astype(cast)
         ref = np.asarray(jax.device_get(leaf))
         ref_shape, ref_dtype = ref.shape, ref.dtype
         if a.shape != ref_shape or (cast is None and a.dtype != ref_dtype):
-            raise ValueError(f"{src}: {what} leaf {name} is {a.dtype}{list(a.shape)}, expected {ref_dtype}{list(ref_shape)}")
+            raise CheckpointError(f"{src}: {what} leaf {name} is {a.dtype}{list(a.shape)}, expected {ref_dtype}{list(ref_shape)}")
         out.append(jnp.asarray(a))
     if cast is None:
         extra = set(arrays) - {jax.tree_util.keystr(p) for p, _ in leaves}
         if extra:
-            raise ValueError(f"{src}: {what} has leaves the current state lacks: {sorted(extra)[:3]}")
+            raise CheckpointError(f"{src}: {what} has leaves the current state lacks: {sorted(extra)[:3]}")
     return jax.tree_util.tree_unflatten(treedef, out)
 
 
@@ -214,17 +269,22 @@ def resolve_source(path: str | Path) -> Path:
     """The checkpoint or policy file that :func:`load_inference_fn` loads for ``path``: the
     file itself, or a run folder's ``policy.npz``, else its latest checkpoint."""
     p = Path(path)
-    if p.is_file():
-        return p
-    if p.is_dir():
-        if (p / POLICY_FILE).is_file():
-            return p / POLICY_FILE
-        for d in (p / CKPT_DIR, p):
-            c = latest_checkpoint(d)
-            if c is not None:
-                return c
-        raise FileNotFoundError(f"{p}: no {POLICY_FILE} and no checkpoint (checkpoints/ckpt_*.npz) in this folder")
-    raise FileNotFoundError(f"{p}: no such checkpoint file or folder")
+    try:
+        if p.is_file():
+            return p
+        if p.is_dir():
+            if (p / POLICY_FILE).is_file():
+                return p / POLICY_FILE
+            for d in (p / CKPT_DIR, p):
+                c = latest_checkpoint(d)
+                if c is not None:
+                    return c
+            raise CheckpointError(f"{p}: no {POLICY_FILE} and no checkpoint (checkpoints/ckpt_*.npz) in this folder")
+        if p.exists():
+            raise CheckpointError(f"{p}: not a regular file (a device, FIFO or socket), not a checkpoint")
+    except OSError as exc:
+        raise CheckpointError(f"{p}: cannot read the checkpoint: {exc.strerror or type(exc).__name__}") from None
+    raise CheckpointError(f"{p}: no such checkpoint file or folder")
 
 
 def export_policy(run_dir: str | Path, out_file: str | Path, dtype=np.float16, *, extra_meta: Optional[dict] = None) -> Path:
@@ -264,23 +324,91 @@ def export_policy(run_dir: str | Path, out_file: str | Path, dtype=np.float16, *
     return out_file
 
 
+def expected_observation_size(cfg) -> dict[str, tuple[int, ...]]:
+    """The observation shapes the env of ``cfg`` gives a policy, without building it: the
+    wrist image (``robot.image_size``) and the task's ``_prop`` (its length from one call of
+    the task's array-API ``proprio`` on NumPy zeros)."""
+    from actionbench.core.registry import get_registry
+    from actionbench.core.task import SceneState
+
+    task = get_registry().get("task", cfg.task.kind)(cfg.task)
+    z3, no = np.zeros(3), np.zeros((), bool)
+    scene = SceneState(q=np.zeros(7), qd=np.zeros(7), qacc=np.zeros(7), finger_width=np.zeros(()), tcp_pos=z3,
+                       gripper_pos=z3, box_pos=z3, box_rot=np.eye(3), floor_contact=no, left_pad_box=no,
+                       right_pad_box=no, hand_box=no, arm_box=no, self_contact=no, base_pos=z3, cam_pos=z3, cam_rot=np.eye(3))
+    prop = np.asarray(task.proprio(scene, np.zeros(task.action_dim), no, np.zeros(15)))
+    side = int(cfg.robot.image_size)
+    return {"pixels/view_0": (side, side, 3), "_prop": tuple(prop.shape)}
+
+
+def check_policy_fits(path: str | Path, cfg, action_space: str) -> Path:
+    """The file :func:`load_inference_fn` would load for ``path``, after checking, from its
+    meta alone (no jax, no env), that it is a readable policy or checkpoint trained for
+    ``cfg``'s task and ``action_space`` with the observation shapes and action size the env
+    gives; else :class:`CheckpointError` naming the file and what differs. Run before any
+    env is built, so a wrong policy fails in a second, not after the scene compiled."""
+    from actionbench.core.registry import get_registry
+
+    src = resolve_source(path)
+    flat, _, _, meta = _load_policy_arrays(src)
+    source = meta.get("source") if meta.get("kind") == "policy" else meta
+    source = source if isinstance(source, dict) else {}
+    task, space = source.get("task"), source.get("action_space")
+    if task is not None and task != cfg.task.kind:
+        raise CheckpointError(f"{src}: a policy for task {task!r}, not {cfg.task.kind!r} (experiment {cfg.id}); "
+                              f"pass a {cfg.task.kind} policy")
+    if space is not None and space != action_space:
+        raise CheckpointError(f"{src}: trained with action space {space!r}, not {action_space!r}; pass "
+                              f"--action-space {space} or a {action_space} policy")
+    net = meta["network"]
+    want_actions = get_registry().get("task", cfg.task.kind).action_dim
+    try:
+        got_actions = int(net.get("action_size"))
+        got_obs = {str(k): tuple(int(d) for d in v) for k, v in net["observation_size"].items()}
+    except (TypeError, ValueError):
+        raise CheckpointError(f"{src}: its network description (meta 'network') is malformed") from None
+    if got_actions != want_actions:
+        raise CheckpointError(f"{src}: the policy acts with {got_actions} components, task {cfg.task.kind} takes "
+                              f"{want_actions}")
+    want_obs = expected_observation_size(cfg)
+    for key, shape in want_obs.items():
+        if key in got_obs and got_obs[key] != shape:
+            raise CheckpointError(f"{src}: the policy expects observation {key!r} of shape {list(got_obs[key])}, "
+                                  f"experiment {cfg.id} gives {list(shape)}")
+    missing = sorted(set(got_obs) - set(want_obs))
+    if missing:
+        raise CheckpointError(f"{src}: the policy reads observation {missing[0]!r}, which experiment {cfg.id} does not give "
+                              f"(it gives {', '.join(sorted(want_obs))})")
+    return src
+
+
 def shipped_policy_path(task: str, action_space: str) -> Path:
     """Where a shipped policy for (task, action space) lives inside the package."""
-    from actionbench.plugins import policies
-
-    return Path(policies.__file__).parent / "shipped" / task / f"{action_space}.npz"
+    # plugins/policies/shipped/, found from this file's place in the package (installed or
+    # not) rather than by importing the policies package, which imports this module.
+    return Path(__file__).resolve().parents[1] / "policies" / "shipped" / task / f"{action_space}.npz"
 
 
 def _load_policy_arrays(src: Path):
     arrays, meta = read_npz(src)
     kind = meta.get("kind")
     if kind == "policy":
-        prefix, mean, std = "policy", arrays["normalizer/mean"], arrays["normalizer/std"]
+        prefix, names = "policy", ("normalizer/mean", "normalizer/std")
     elif kind == "train_state":
-        prefix, mean, std = POLICY_PREFIX, arrays[NORM_MEAN], arrays[NORM_STD]
+        prefix, names = POLICY_PREFIX, (NORM_MEAN, NORM_STD)
     else:
-        raise ValueError(f"{src}: neither a policy nor a training checkpoint (kind={kind!r})")
+        raise CheckpointError(f"{src}: neither a policy nor a training checkpoint (kind={kind!r})")
+    missing = [n for n in names if n not in arrays]
+    if missing:
+        raise CheckpointError(f"{src}: {kind} file lacks the array {missing[0]!r} (corrupted or not written by actionbench)")
+    if not isinstance(meta.get("network"), dict) or not isinstance(meta["network"].get("observation_size"), dict):
+        raise CheckpointError(f"{src}: {kind} file has no network description (meta 'network'); not written by actionbench")
     params = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    if not params:
+        raise CheckpointError(f"{src}: {kind} file holds no policy parameters")
+    mean, std = arrays[names[0]], arrays[names[1]]
+    if not (np.issubdtype(mean.dtype, np.floating) and np.issubdtype(std.dtype, np.floating)):
+        raise CheckpointError(f"{src}: the observation normalizer is {mean.dtype}/{std.dtype}, not floating point")
     return params, np.asarray(mean, np.float32), np.asarray(std, np.float32), meta
 
 
@@ -306,7 +434,11 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
     src = resolve_source(path)
     flat, mean, std, meta = _load_policy_arrays(src)
     netcfg = meta["network"]
-    net = make_networks(netcfg)
+    try:
+        net = make_networks(netcfg)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{src}: its network description (meta 'network') is not one actionbench builds: "
+                              f"{type(exc).__name__}: {exc}") from None
     template = net.policy_network.init(jax.random.PRNGKey(0))
     params = _unflatten_like(template, flat, src, "policy", cast=np.float32)
     key_name = netcfg.get("policy_obs_key", "_prop")

@@ -126,16 +126,13 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
     from actionbench.plugins.backends.mjx_env import MJXEnv
     from actionbench.plugins.randomizers.model_dr import dr_key
 
-    from .checkpoints import _load_policy_arrays, _unflatten_like, resolve_source
+    from .checkpoints import _load_policy_arrays, _unflatten_like, check_policy_fits
     from .ppo import make_networks, seed_keys
     from .rollout import EVAL_DR_OFFSET, first_episode_unroll
 
-    src = resolve_source(path)
+    src = check_policy_fits(path, cfg, action_space)  # task, action space, shapes: before any env is built
     flat, mean, std, meta = _load_policy_arrays(src)
     source = meta.get("source") or {}
-    for field, want in (("task", cfg.task.kind), ("action_space", action_space)):
-        if source.get(field) not in (None, want):
-            raise ActionbenchError(f"{src}: a policy for {field} {source.get(field)!r}, not {want!r}")
     n = int(num_worlds or cfg.ppo.num_eval_envs)
     spec = make_env_spec(cfg, action_space).for_evaluation()
     env = MJXEnv(spec, n, dr_key=dr_key(int(seed) + EVAL_DR_OFFSET))

@@ -513,6 +513,9 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
         raise ConfigError(f"--action-space {action_space!r}: not one of experiment {cfg.id!r}'s action spaces ({', '.join(names)})")
     spaces = [action_space] if action_space else names
     seed_list = [int(s) for s in seeds] if seeds else list(cfg.seeds)
+    from actionbench.core.locks import acquire_all, train_keys
+
+    locks = acquire_all(Path(out) / cfg.id, train_keys(spaces, seed_list))  # one writer per run folder; freed on return  # noqa: F841
     results = []
     epoch_s = None  # the last epoch's duration, the next run's estimate (same experiment, similar cost)
     for a in spaces:

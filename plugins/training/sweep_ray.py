@@ -11,7 +11,7 @@ from typing import Any
 
 from actionbench.core.errors import ActionbenchError, ConfigError, ResultsError
 from actionbench.core.results import is_done
-from .sweep import RAY_MISSING, RunSpec, resolve_run_fn, _run_fn_ref, _short_error, _attempt, RunRecord, _retry_after_failure
+from .sweep_runs import RAY_MISSING, RunSpec, resolve_run_fn, _run_fn_ref, _short_error, _attempt, RunRecord, _retry_after_failure
 from .sweep_merge import pack_folder, unpack_folder
 
 # -- ray -------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """Per-world pushed distance of a shipped push policy in batched MJX (a diagnostic).
 
-    python benchmarks/pushed_distance_probe.py --action-space ee_pose_increment --worlds 8 --steps 100
-    python3 benchmarks/pushed_distance_probe.py --worlds 1024 --steps 200        # on the GPU
+    python benchmarks/probes/pushed_distance_probe.py --action-space ee_pose_increment --worlds 8 --steps 100
+    python3 benchmarks/probes/pushed_distance_probe.py --worlds 1024 --steps 200        # on the GPU
 
 Why it exists: it prints what the training evaluation sums over an episode
 (``eval/episode_pushed_distance``), world by world: each world's summed planar cuboid
@@ -22,7 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
 
 from _common import device_name, save  # noqa: E402
 

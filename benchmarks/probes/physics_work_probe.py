@@ -1,7 +1,7 @@
 """How much physics work each action space's env step asks for, with zero and uniform actions.
 
-    python benchmarks/physics_work_probe.py                  # 4 worlds, 30 env steps, every space
-    python benchmarks/physics_work_probe.py --worlds 8 --steps 40
+    python benchmarks/probes/physics_work_probe.py                  # 4 worlds, 30 env steps, every space
+    python benchmarks/probes/physics_work_probe.py --worlds 8 --steps 40
 
 Why: ``env_throughput.py --compare-action-spaces`` times the env step of each action space,
 and the time of MJX-Warp's kernels depends on the state (contacts, constraint rows, solver
@@ -22,7 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
 
 from _common import device_name, save, table  # noqa: E402
 from env_throughput import make_actions, per_step  # noqa: E402

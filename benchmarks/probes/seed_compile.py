@@ -1,9 +1,9 @@
 """What a further seed of a config costs before it trains: its trainer, compile and first step.
 
-    python benchmarks/seed_compile.py                 # GPU: fig-pick-sim at the paper's 1024 envs, seeds 0 1 2
-    python benchmarks/seed_compile.py --tiny          # CPU check: 4 envs, a tiny PPO batch
+    python benchmarks/probes/seed_compile.py                 # GPU: fig-pick-sim at the paper's 1024 envs, seeds 0 1 2
+    python benchmarks/probes/seed_compile.py --tiny          # CPU check: 4 envs, a tiny PPO batch
 
-``fig-pick-sim`` randomizes the model per seed. Since the sixth session the randomized
+``fig-pick-sim`` randomizes the model per seed. Since 2026-12-13 the randomized
 worlds are an argument of the compiled reset, training step and evaluation
 (``MJXEnv.set_dr_key``), so ``run.get_trainer`` hands every seed the trainer the first
 one built. For each seed in turn (one process, as the local sweep engine runs them) this
@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
 
 from _common import TINY_PPO, device_name, save, table  # noqa: E402
 

@@ -11,8 +11,8 @@ prints per cap the successes, the mean jerk, and how many trials end otherwise t
 ``native``. Writes ``benchmarks/results/twin_float_sensitivity-<space or policy>-cpu.json``; it asserts
 nothing: read it as the spread to expect from one machine to another.
 
-    python benchmarks/twin_float_sensitivity.py --action-space joint_velocity [--isa native AVX2 AVX SSE4_2]
-    python benchmarks/twin_float_sensitivity.py --action-space ee_pose_increment --policy scripted_pick   # the control
+    python benchmarks/probes/twin_float_sensitivity.py --action-space joint_velocity [--isa native AVX2 AVX SSE4_2]
+    python benchmarks/probes/twin_float_sensitivity.py --action-space ee_pose_increment --policy scripted_pick   # the control
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
 from _common import save, table  # noqa: E402
 from twin_throughput import cpu_model  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Scripted press-and-push on the randomized push worlds: is the cuboid ever shot away?
 
-    python benchmarks/push_contact_probe.py                       # the randomizers as they are
-    python benchmarks/push_contact_probe.py --stale-derived-masses  # as the reference's DR left them
+    python benchmarks/probes/push_contact_probe.py                       # the randomizers as they are
+    python benchmarks/probes/push_contact_probe.py --stale-derived-masses  # as the reference's DR left them
 
 PandaPushCuboid (``fig-push-sim``, every randomizer on, seed 0's worlds), pose-increment
 actions on MJX-Warp: the cuboid is placed 8 cm in front of the TCP, the TCP goes down to
@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))  # benchmarks/_common.py
 
 DERIVED = ("body_subtreemass", "body_invweight0", "dof_invweight0")
 
