@@ -32,13 +32,15 @@ def _fmt(v):
     return str(v)
 
 
-#: config overrides of the encoders' opt-in speed options, by the names encoder_variants.py
-#: prints (float32 is the paper's setting, no override)
+#: config overrides of the encoder variants, by the names encoder_variants.py prints; each
+#: names both exact rewrites, so a variant means the same whatever the defaults (float32:
+#: brax's networks as the paper trains them, both rewrites off)
+PAPER_NETWORKS = ["ppo.conv1_space_to_depth=false", "ppo.encoder_fusion=none"]
 ENCODER_VARIANTS = {
-    "float32": [],
-    "bfloat16": ["ppo.conv_dtype=bfloat16"],
-    "s2d-float32": ["ppo.conv1_space_to_depth=true"],
-    "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
+    "float32": PAPER_NETWORKS,
+    "bfloat16": PAPER_NETWORKS + ["ppo.conv_dtype=bfloat16"],
+    "s2d-float32": ["ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=none"],
+    "s2d-bfloat16": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true", "ppo.encoder_fusion=none"],
 }
 # the loss's policy and value encoders in one pass (ppo.encoder_fusion), on top of both options
 ENCODER_VARIANTS["fused-s2d-bfloat16"] = ENCODER_VARIANTS["s2d-bfloat16"] + ["ppo.encoder_fusion=grouped"]

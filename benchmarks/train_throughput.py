@@ -3,23 +3,22 @@
     python benchmarks/train_throughput.py                      # ours:1024 ours:4096 playground:1024
     python benchmarks/train_throughput.py --parts ours:1024 playground:1024 --budget-s 560
     python benchmarks/train_throughput.py --tiny               # CPU check: 4 envs, a few steps
-    python benchmarks/train_throughput.py --parts ours:1024 ours:1024:bf16   # the paper's float32 CNN vs bfloat16
+    python benchmarks/train_throughput.py --parts ours:1024:paper ours:1024 playground:1024   # brax's networks, the defaults, Playground
 
 Each part runs in its own subprocess (its own peak memory, its own time limit):
 
 - ``ours:N``: our PPO (actionbench.plugins.training.ppo) on PandaPickCuboid with the
-  paper's hyper-parameters (``fig-pick-sim``), N envs, batch_size 256 (512 at 4096 envs
-  so that batch_size * num_minibatches is a multiple of N); ``--warmup-steps`` training
-  steps (compile) then ``--train-steps`` timed ones; env steps/s = timed env steps /
-  timed wall time. No evaluation env is built. ``ours:N:bf16``: the same with
-  ``ppo.conv_dtype=bfloat16`` (mixed-precision CNN encoders, an opt-in option);
-  ``ours:N:s2d``: with ``ppo.conv1_space_to_depth=true`` (the same function, the two
-  strided convolutions on space-to-depth blocks); ``ours:N:bf16s2d``: both;
-  ``ours:N:gather``: with ``ppo.pixel_shift=gather`` set explicitly (brax's pixel shift as one
-  gather, the same images; the default since 2026-12-14), ``ours:N:braxshift``: with brax's
-  pad-and-crop shift; ``ours:N:fuse`` / ``ours:N:fusebd``: the loss's policy and value
-  encoders in one pass (``ppo.encoder_fusion=grouped`` / ``block_diagonal``); variants
-  combine with ``+``, e.g. ``ours:1024:bf16s2d+braxshift``, ``ours:1024:bf16s2d+fuse``.
+  paper's hyper-parameters (``fig-pick-sim``) and the defaults (float32, both exact encoder
+  rewrites on), N envs, batch_size 256 (512 at 4096 envs so that batch_size * num_minibatches
+  is a multiple of N); ``--warmup-steps`` training steps (compile) then ``--train-steps``
+  timed ones; env steps/s = timed env steps / timed wall time. No evaluation env is built.
+  Variants change the defaults: ``ours:N:paper``: brax's networks as the paper trains them
+  (``ppo.conv1_space_to_depth=false``, ``ppo.encoder_fusion=none``); ``ours:N:nos2d`` /
+  ``ours:N:nofuse``: one rewrite off; ``ours:N:bf16``: ``ppo.conv_dtype=bfloat16``
+  (mixed-precision CNN encoders, an opt-in deviation); ``ours:N:s2d``, ``ours:N:fusebd``,
+  ``ours:N:fuse``: set a rewrite explicitly (``grouped`` for fuse); ``ours:N:gather`` /
+  ``ours:N:braxshift``: the pixel shift as one gather (the default) or brax's pad-and-crop
+  (the same images); variants combine with ``+``, e.g. ``ours:1024:paper+bf16``.
   ``ours:NxK``: K seeds batched in one process (``actionbench train --batch-seeds K``:
   one env of K x N worlds, each seed its own N-world block and its own policy and
   update); env steps/s counts all K seeds' steps, so it compares with ``ours:N`` as
@@ -54,12 +53,14 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 NAME = "train_throughput"
-from _common import ENCODER_VARIANTS  # noqa: E402
+from _common import PAPER_NETWORKS  # noqa: E402
 
-# ours:N:<variant> parts: the paper's setting with the opt-in encoder options named
-VARIANTS = {"bf16": ENCODER_VARIANTS["bfloat16"], "s2d": ENCODER_VARIANTS["s2d-float32"],
-            "bf16s2d": ENCODER_VARIANTS["s2d-bfloat16"], "gather": ["ppo.pixel_shift=gather"],
-            "braxshift": ["ppo.pixel_shift=brax"], "fuse": ["ppo.encoder_fusion=grouped"],
+# ours:N:<variant> parts: the defaults (float32, both exact rewrites on) changed as named;
+# ours:N:paper is brax's networks as the paper trains them (both rewrites off)
+VARIANTS = {"paper": PAPER_NETWORKS, "bf16": ["ppo.conv_dtype=bfloat16"], "s2d": ["ppo.conv1_space_to_depth=true"],
+            "nos2d": ["ppo.conv1_space_to_depth=false"], "bf16s2d": ["ppo.conv_dtype=bfloat16", "ppo.conv1_space_to_depth=true"],
+            "gather": ["ppo.pixel_shift=gather"], "braxshift": ["ppo.pixel_shift=brax"],
+            "nofuse": ["ppo.encoder_fusion=none"], "fuse": ["ppo.encoder_fusion=grouped"],
             "fusebd": ["ppo.encoder_fusion=block_diagonal"]}
 NOISE = ("Module ", "linesearch", "solver iterations", "To disable the print", "Warp CUDA", "   ")
 

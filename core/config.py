@@ -101,17 +101,19 @@ class PPOConfig(Section):
         "opt-in speed option, see docs/deviations.md.",
     )
     conv1_space_to_depth: bool = Field(
-        False,
+        True,
         description="Compute each encoder's strided convolutions (NatureCNN's 8x8 stride 4 and 4x4 stride 2) "
-        "as the equivalent 2x2 stride-1 convolutions on 4x4 and 2x2 space-to-depth blocks: the same function up "
-        "to the order of the sums, a speed option (plugins/training/encoders.py).",
+        "as the equivalent 2x2 stride-1 convolutions on 4x4 and 2x2 space-to-depth blocks: the paper's function up "
+        "to the order of the sums (tested against brax's networks), faster on a GPU (plugins/training/encoders.py). "
+        "Default on since 2026-12-22; false computes brax's strided convolutions. Not part of any hash.",
     )
     encoder_fusion: Literal["none", "grouped", "block_diagonal"] = Field(
-        "none",
+        "block_diagonal",
         description="In the loss, where the policy and the value function read the same images, compute their "
-        "two encoders together, one convolution per layer: 'grouped' (2-group convolutions) or 'block_diagonal' "
-        "(one dense kernel with zeros between the two). The same function up to the order of the sums, a speed "
-        "option (plugins/training/encoders.py::fused_policy_value); the networks and exported policies are unchanged.",
+        "two encoders together, one convolution per layer: 'block_diagonal' (one dense kernel with zeros between "
+        "the two; default since 2026-12-22), 'grouped' (2-group convolutions) or 'none' (brax's two passes). The "
+        "paper's function up to the order of the sums (plugins/training/encoders.py::fused_policy_value); the "
+        "networks and exported policies are unchanged. Not part of any hash.",
     )
 
     @model_validator(mode="after")

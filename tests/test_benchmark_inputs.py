@@ -154,6 +154,11 @@ def test_benchmark_speed_variants_are_the_configs_their_names_say():
         load_experiment("fig-pick-sim", overrides)  # raises on an invalid override
     assert load_experiment("fig-pick-sim", throughput.VARIANTS["fusebd"])[0].ppo.encoder_fusion == "block_diagonal"
     assert load_experiment("fig-pick-sim", throughput.VARIANTS["fuse"])[0].ppo.encoder_fusion == "grouped"
+    # the defaults are both exact rewrites; "paper" is brax's networks as the paper trains them
+    default = load_experiment("fig-pick-sim")[0].ppo
+    assert default.conv1_space_to_depth and default.encoder_fusion == "block_diagonal" and default.conv_dtype == "float32"
+    paper = load_experiment("fig-pick-sim", throughput.VARIANTS["paper"])[0].ppo
+    assert not paper.conv1_space_to_depth and paper.encoder_fusion == "none" and paper.conv_dtype == "float32"
 
 
 def test_playground_part_gets_its_own_time_limit():
