@@ -91,6 +91,25 @@ current pick rule (task revision 1: guided starts as the reference code has them
 
 The ledger `docs/runs/study.csv` (one row per finished run) and this page are written by
 `python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`.
+
+## Running it
+
+One batch of K seeds of one (task, action space) is one process; the exact rewrites are the
+defaults, so the paper's hyper-parameters need no flag:
+
+```bash
+actionbench train fig-pick-sim --action-space joint_velocity --seed 0 --seed 1 --seed 2 --seed 3 --batch-seeds 4
+actionbench train fig-push-sim --action-space joint_velocity --seed 1 --seed 2 --seed 3 --batch-seeds 3 --time-limit 1500
+```
+
+A batch checkpoints every evaluation (each seed's own checkpoint, 5.6 MB), so a run stopped by
+`--time-limit` or a lost host resumes where it stopped when the same command runs again. On a
+host whose jobs may be pre-empted, `benchmarks/gpu/bg.sh` runs the training in the background
+and `benchmarks/gpu/ingest.py` brings finished runs into `docs/runs/` ([gpu.md](gpu.md)). K
+trades speed against the length of one uninterrupted job: on an H200, 1024 envs per seed,
+float32 with the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
+([measurements.md](measurements.md)); a batch of 4 pick seeds (60.5M env steps) is then about
+15 minutes of training plus compilation and evaluations.
 """
 
 

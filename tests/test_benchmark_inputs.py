@@ -224,3 +224,38 @@ def test_ablation_variant_selection_and_table(ablation, tmp_path):
     push, _ = load_experiment("table-real-push")
     header = ablation.ablation_table(push, "joint_velocity", [], manifest="m.json").columns
     assert "path" in [c.key for c in header] and "success" not in [c.key for c in header]
+
+
+def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
+    """benchmarks/study_ledger.py: a batch of seeds shares one wall time (counted once per
+    card), a pick run trained under an older task revision is listed but not in the study,
+    and the page says how many runs are left."""
+    import json
+
+    ledger = _load("study_ledger")
+    root = tmp_path / "records"
+
+    def run(exp, space, seed, batch, revision, steps, card="NVIDIA H200", wall=900.0):
+        d = root / exp / "train" / space / f"seed{seed}"
+        d.mkdir(parents=True)
+        kind = "PandaPickCuboid" if exp == "fig-pick-sim" else "PandaPushCuboid"
+        m = {"status": "done", "experiment": exp, "action_space": space, "seed": seed, "seed_batch": batch,
+             "segments": [{"card": card, "git_sha": "abcdef1234"}], "wall_time_s": wall, "env_steps": steps,
+             "config": {"task": {"kind": kind}}, "final_evaluation": {"success_rate": 0.99, "return_mean": 12.5}}
+        if revision is not None:
+            m["task_revision"] = revision
+        (d / "manifest.json").write_text(json.dumps(m))
+
+    for s in (0, 1, 2, 3):
+        run("fig-pick-sim", "joint_velocity", s, [0, 1, 2, 3], 1, 15_114_240)
+    run("fig-pick-sim", "ee_pose_increment", 0, None, None, 15_114_240)  # revision 0: not the study's
+    run("fig-push-sim", "joint_velocity", 0, None, None, 20_090_880, card="NVIDIA H100 80GB HBM3", wall=700.0)
+    table = ledger.rows(root)
+    assert len(table) == 6 and sum(r["in_study"] for r in table) == 5
+    t = ledger.totals(table)
+    assert t["device_s_per_card"] == {"NVIDIA H200": 900.0, "NVIDIA H100 80GB HBM3": 700.0}
+    assert t["runs_done"] == 5 and t["runs_left"] == 75
+    v = next(r for r in table if r["action_space"] == "joint_velocity" and r["experiment"] == "fig-pick-sim")
+    assert v["batch_env_steps_per_s"] == round(4 * 15_114_240 / 900.0)
+    page = ledger.study_page(table, t)
+    assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "75 left" in page

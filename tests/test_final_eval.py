@@ -53,3 +53,12 @@ def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
     for ext in ("md", "tex", "csv"):
         assert (tmp_path / f"final-eval.{ext}").is_file()
     assert "Joint vel." in (tmp_path / "final-eval.md").read_text()
+    # the same tables again from the JSON alone (a final-eval.json brought back from a GPU host)
+    res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--summaries", str(tmp_path / "final-eval.json"),
+                                   "--out", str(tmp_path / "again")])
+    assert res.exit_code == 0, res.output
+    strip = lambda p: [line for line in p.read_text().splitlines() if "manifest" not in line]  # noqa: E731
+    assert strip(tmp_path / "again" / "final-eval.md") == strip(tmp_path / "final-eval.md")
+    res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--summaries", str(tmp_path / "final-eval.md"),
+                                   "--out", str(tmp_path / "bad")])
+    assert res.exit_code == 2 and "final-eval.md" in res.output

@@ -59,8 +59,17 @@ def final_eval_table(cfg, summaries: list[dict], *, title: str, manifest: str, n
     return Table(name, title, cols, rows, config_hash(cfg), manifest, notes)
 
 
+def render_tables(cfg, summaries: list[dict], out: Path, *, measured_on: str | None = None) -> Path:
+    """Write ``final-eval.json`` and the table ``final-eval.{md,tex,csv}`` into ``out``."""
+    out = Path(out)
+    atomic_write_text(out / "final-eval.json", json.dumps(summaries, indent=1) + "\n")
+    title = f"{cfg.id}: final evaluation" + (f" ({measured_on})" if measured_on else "")
+    write_table(final_eval_table(cfg, summaries, title=title, manifest=str(out / "final-eval.json")), out)
+    return out / "final-eval.md"
+
+
 def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, seed: int | None,
-                       worlds: int | None, out: Path) -> list[dict]:
+                       worlds: int | None, out: Path, summaries_file: Path | None = None) -> list[dict]:
     import click
 
     from actionbench.core.experiments import load_experiment
@@ -68,6 +77,15 @@ def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, s
     from actionbench.plugins.training.final_eval import evaluate_policy_file
 
     cfg, _ = load_experiment(experiment_id)
+    if summaries_file is not None:  # tables again from a final-eval.json measured elsewhere (a GPU host)
+        try:
+            summaries = json.loads(Path(summaries_file).read_text())
+            if not isinstance(summaries, list) or not all(isinstance(x, dict) and "pooled" in x for x in summaries):
+                raise ValueError("not a list of final-evaluation summaries")
+        except (OSError, ValueError) as exc:
+            raise ActionbenchError(f"{summaries_file}: {exc}") from None
+        click.echo(render_tables(cfg, summaries, out).read_text())
+        return summaries
     spaces = list(action_spaces) or [a.kind for a in cfg.action_spaces]
     if policy is not None and len(spaces) != 1:
         raise ActionbenchError("--policy: name the policy's action space with one --action-space")
@@ -81,9 +99,5 @@ def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, s
             raise ActionbenchError(f"{path}: the policy does not name its training seed; pass --seed")
         click.echo(f"final evaluation: {experiment_id} {space} seed {s} ({path})", err=True)
         summaries.append(evaluate_policy_file(cfg, space, path, int(s), num_worlds=worlds))
-    out = Path(out)
-    atomic_write_text(out / "final-eval.json", json.dumps(summaries, indent=1) + "\n")
-    table = final_eval_table(cfg, summaries, title=f"{experiment_id}: final evaluation", manifest=str(out / "final-eval.json"))
-    write_table(table, out)
-    click.echo((out / "final-eval.md").read_text())
+    click.echo(render_tables(cfg, summaries, out).read_text())
     return summaries
