@@ -37,6 +37,11 @@ class ActionSpace(abc.ABC):
     units: ClassVar[dict[str, str]] = {}
 
     arm_dim: ClassVar[int] = 7
+    #: True for a space whose action *is* the target (an absolute joint or Cartesian pose
+    #: mapped from [-1, 1]), False for increments and velocities (the paper's four). The
+    #: contract tests demand "a zero action holds still" only of spaces that are not absolute
+    #: (``tests/test_plugin_contract.py``, docs/writing-a-plugin.md).
+    absolute: ClassVar[bool] = False
 
     def __init__(self, params: ActionSpaceParams, robot: RobotSpec):
         self.params = params

@@ -59,13 +59,16 @@ def plugins(as_json: bool) -> None:
 
 
 @main.command()
-@click.argument("file", type=click.Path(path_type=Path))
-def validate(file: Path) -> None:
-    """Check a config file; print its ID and hash when valid."""
-    from .config import config_hash, load_config
+@click.argument("id_or_file")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a field, as `train --set` does.")
+def validate(id_or_file: str, overrides: tuple[str, ...]) -> None:
+    """Check an experiment (ID or config file); print its ID and hash when valid."""
+    from .config import config_hash
+    from .experiments import load_experiment
 
-    cfg = load_config(file)
-    click.echo(f"{file}: valid (id {cfg.id}, hash {config_hash(cfg)})")
+    cfg, path = load_experiment(id_or_file, overrides)
+    base = f", extends {cfg.extends} (hash {cfg.extends_hash})" if cfg.extends else ""
+    click.echo(f"{path}: valid (id {cfg.id}, hash {config_hash(cfg)}{base})")
 
 
 @main.group()
@@ -85,6 +88,8 @@ def config_show(id_or_file: str, overrides: tuple[str, ...], fmt: str) -> None:
 
     cfg, path = load_experiment(id_or_file, overrides)
     click.echo(f"# {path}\n# config hash {config_hash(cfg)}")
+    if cfg.extends:
+        click.echo(f"# resolved: {cfg.extends} (config hash {cfg.extends_hash}) with this file's keys merged in")
     if fmt == "explain":
         for key, value, doc in explain(cfg):
             click.echo(f"{key} = {value!r}" + (f"    # {doc}" if doc else ""))
@@ -122,9 +127,15 @@ def config_schema(out: Path | None, builtin_only: bool) -> None:
 
 @main.command()
 @click.argument("id_or_file")
-@click.option("--action-space", "action_space", help="Which of the experiment's action spaces (default: all, one after another).")
+@click.option("--action-space", "action_space",
+              help="One action space (default: the experiment's, one after another). Any registered one: a space the "
+                   "experiment does not list trains with the defaults of its Params model (--set action_spaces.NAME.KEY=V).")
 @click.option("--seed", type=click.IntRange(min=0), multiple=True, help="Training seed(s) (default: the config's seeds).")
-@click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
+@click.option("--out", type=click.Path(path_type=Path), default=None,
+              help="Results folder  [default: results; with --smoke: results/smoke]")
+@click.option("--smoke", is_flag=True,
+              help="A minute-long check on a laptop CPU: 2 worlds, tiny batches, 20 env steps, 2 short evaluations "
+                   "(docs/writing-a-plugin.md); seed 0 unless --seed; leaves a checkpoint, policy.npz and manifest.")
 @click.option("--num-envs", type=click.IntRange(min=1), help="Override ppo.num_envs.")
 @click.option("--steps", type=click.IntRange(min=1), help="Override ppo.num_timesteps.")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE")
@@ -134,12 +145,14 @@ def config_schema(out: Path | None, builtin_only: bool) -> None:
 @click.option("--batch-seeds", "batch_seeds", type=click.IntRange(min=1), default=1, show_default=True, metavar="K",
               help="Train K seeds at a time in one process, their worlds batched in one env (K x --num-envs worlds): "
                    "each seed's training and records are the same as its own run's.")
-def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_limit, batch_seeds) -> None:
-    """Train brax PPO (vision) on the sim backend; resumes from the last checkpoint."""
+def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_limit, batch_seeds, smoke) -> None:
+    """Train brax PPO (vision) on the sim backend; resumes from the last checkpoint.
+
+    Ctrl-C or SIGTERM stops it within seconds, the last checkpoint intact; the same command continues."""
     from actionbench.plugins.training.run import train_command
 
     train_command(id_or_file, action_space, list(seed), out, num_envs, steps, list(overrides), time_limit_s=time_limit,
-                  batch_seeds=batch_seeds)
+                  batch_seeds=batch_seeds, smoke=smoke)
 
 
 @main.command("eval")
@@ -152,27 +165,37 @@ def train(id_or_file, action_space, seed, out, num_envs, steps, overrides, time_
               help="The first N of the protocol's trials (1 <= N <= evaluation.trials; default: all).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--video", type=click.Path(path_type=Path), default=None, help="Write an MP4 of the first episode here.")
-def eval_(id_or_file, backend, action_space, policy, checkpoint, episodes, out, video) -> None:
+@click.option("--jobs", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Trials in N worker processes (default: the CPU count; the twin only, the real robot runs serially); "
+                   "the same episodes.csv as a serial run.")
+def eval_(id_or_file, backend, action_space, policy, checkpoint, episodes, out, video, jobs) -> None:
     """Evaluate one policy on a backend and write its episode table."""
     from actionbench.plugins.report.reproduce import eval_command
 
-    eval_command(id_or_file, backend, action_space, policy, checkpoint, episodes, out, video)
+    eval_command(id_or_file, backend, action_space, policy, checkpoint, episodes, out, video, jobs=jobs)
 
 
 @main.command()
 @click.argument("experiment_id")
 @click.option("--backend", type=click.Choice(["twin", "sim", "real"]), default=None)
 @click.option("--checkpoints", default="shipped", show_default=True, help="'shipped' or a results folder of training runs.")
+@click.option("--with-shipped", "with_shipped", is_flag=True,
+              help="With --checkpoints DIR: action spaces with no finished run in DIR use their shipped policy, so new "
+                   "spaces are evaluated beside the paper's in one report.")
 @click.option("--seeds", default=None, help="Comma-separated training seeds to consider.")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
 @click.option("--train", "train_first", is_flag=True, help="Train missing checkpoints first.")
 @click.option("--episodes", type=click.IntRange(min=1), default=None,
               help="Only the first N trials (quick looks; 1 <= N <= evaluation.trials).")
-def reproduce(experiment_id, backend, checkpoints, seeds, out, train_first, episodes) -> None:
-    """Rebuild a paper table or figure by its ID (runs what is missing, then reports)."""
+@click.option("--jobs", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Trials in N worker processes (default: the CPU count; the twin only, the real robot runs serially); "
+                   "the same episodes.csv as a serial run.")
+def reproduce(experiment_id, backend, checkpoints, with_shipped, seeds, out, train_first, episodes, jobs) -> None:
+    """Rebuild a paper table or figure by its ID or file (runs what is missing, then reports)."""
     from actionbench.plugins.report.reproduce import reproduce_command
 
-    reproduce_command(experiment_id, backend, checkpoints, seeds, out, train_first, episodes)
+    reproduce_command(experiment_id, backend, checkpoints, seeds, out, train_first, episodes, with_shipped=with_shipped,
+                      jobs=jobs)
 
 
 @main.command("final-eval")
@@ -183,11 +206,13 @@ def reproduce(experiment_id, backend, checkpoints, seeds, out, train_first, epis
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="The policy's training seed (default: read from the policy).")
 @click.option("--worlds", type=click.IntRange(min=1), default=None, help="Evaluation worlds per reset key (default: ppo.num_eval_envs, 1024).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-def final_eval(experiment_id, action_spaces, policy, seed, worlds, out) -> None:
+@click.option("--summaries", "summaries_file", type=click.Path(path_type=Path), default=None,
+              help="Write the tables from this final-eval.json (measured elsewhere) instead of evaluating.")
+def final_eval(experiment_id, action_spaces, policy, seed, worlds, out, summaries_file) -> None:
     """Final deterministic evaluation of trained policies: their seed's held-out worlds, free starts, two reset keys."""
     from actionbench.plugins.report.final_eval_table import final_eval_command
 
-    final_eval_command(experiment_id, action_spaces, policy, seed, worlds, out)
+    final_eval_command(experiment_id, action_spaces, policy, seed, worlds, out, summaries_file)
 
 
 @main.command()

@@ -234,6 +234,12 @@ def _build_models(reg: Registry) -> dict[str, type[BaseModel]]:
         training=(Optional[str], Field(None, description="Experiment ID whose training runs provide the checkpoints (a registered experiment ID or an existing .toml file).")),
         evaluation=(Optional[Evaluation], Field(None)),
         reported=(dict[str, dict[str, Union[float, str]]], Field(default_factory=dict, description="Values the paper reports, per row, for side-by-side tables.")),
+        extends=(Optional[str], Field(None, description="The experiment this one was written against (an ID or a .toml path): its "
+                 "config with this file's keys merged in (docs/writing-a-plugin.md, 'Extending an experiment'). Provenance only: "
+                 "not part of the config hash, which is the hash of the resolved config.")),
+        extends_hash=(Optional[str], Field(None, pattern=r"^[0-9a-f]{12}$", description="Config hash of the base named by "
+                      "extends, recorded when the file is loaded; a value written in the file pins the base (an error when "
+                      "the base's hash differs). Not part of the config hash.")),
     )
 
     return {"robot": Robot, "evaluation": Evaluation, "experiment": Experiment}
@@ -320,7 +326,7 @@ def _user_loc(loc: tuple, data: Any) -> str:
     return ".".join(parts) or "(top level)"
 
 
-def format_validation_error(exc: ValidationError, source: str, data: Any = None) -> str:
+def format_validation_error(exc: ValidationError, source: str, data: Any = None, model=None) -> str:
     lines = []
     for err in exc.errors(include_url=False):
         loc = _user_loc(err["loc"], data)
@@ -334,6 +340,14 @@ def format_validation_error(exc: ValidationError, source: str, data: Any = None)
             continue
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
+            if model is not None and err["loc"]:
+                valid = _keys_at(model, err["loc"][:-1]) or []
+                hint = difflib.get_close_matches(str(err["loc"][-1]), valid, n=1)
+                if hint:
+                    msg += f" {str(err['loc'][-1])!r}; did you mean {hint[0]!r}?"
+                if valid:
+                    lines.append(f"{source}: {loc}: {msg} (valid: {', '.join(sorted(valid))})")
+                    continue
         msg = msg.removeprefix("Value error, ")
         if err["type"] == "missing":
             lines.append(f"{source}: {loc}: {msg}")
@@ -353,18 +367,23 @@ def _shown(value: Any, limit: int = 120) -> str:
     return text[: limit - 5] + " ...}" if isinstance(value, dict) else text[: limit - 5] + " ...]" if isinstance(value, (list, tuple)) else text[: limit - 3] + "..."
 
 
-def validate_dict(data: dict[str, Any], source: str, reg: Registry | None = None):
+def validate_dict(data: dict[str, Any], source: str, reg: Registry | None = None, *, resolved: bool = False,
+                  base_dir: Path | None = None):
     """The validated config of ``data`` (a parsed TOML file), in pydantic's strict mode: no
     string-to-number, number-to-string or bool-to-int coercion (an int is a float where a float
-    is meant); then :func:`_cross_checks` (references, sections a kind needs)."""
+    is meant); then :func:`_cross_checks` (references, sections a kind needs). An ``extends``
+    is resolved first (:func:`resolve_extends`, relative paths from ``base_dir``) unless
+    ``resolved`` says the caller did."""
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: (top level): must be a table of keys (got {_shown(data)})")
+    if not resolved:
+        data = resolve_extends(data, source, reg, base_dir=base_dir)
     data = migrate(data, source)
     model = experiment_model(reg)
     try:
         cfg = model.model_validate(data, strict=True)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source, data)) from None
+        raise ConfigError(format_validation_error(exc, source, data, model)) from None
     except RecursionError:
         raise ConfigError(f"{source}: values nested too deeply to validate") from None
     _cross_checks(cfg, source, reg or get_registry())
@@ -462,12 +481,133 @@ def _cross_checks(cfg, source: str, reg: Registry) -> None:
         raise ConfigError(f"{source}: robot.ctrl_dt: must be a whole multiple of sim_dt {rc.sim_dt} (got {rc.ctrl_dt!r})")
 
 
-def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = (), reg: Registry | None = None):
+def load_config(path: str | Path, overrides: list[str] | tuple[str, ...] = (), reg: Registry | None = None,
+                extra_action_spaces: tuple[str, ...] | list[str] = ()):
+    """The validated config of the TOML file ``path``: its ``extends`` resolved
+    (:func:`resolve_extends`), then ``extra_action_spaces`` appended to ``action_spaces``
+    with their Params defaults where not listed (``train --action-space NAME`` of a
+    registered space the experiment does not list), then the ``--set`` ``overrides``."""
     path = Path(path)
-    data = read_toml(path)
+    data = resolve_extends(read_toml(path), str(path), reg, base_dir=path.parent)
+    if extra_action_spaces:
+        data = add_action_spaces(data, extra_action_spaces, str(path), reg)
     data = apply_overrides(data, overrides, str(path), reg)
-    cfg = validate_dict(data, str(path), reg)
+    cfg = validate_dict(data, str(path), reg, resolved=True)
     return cfg
+
+
+def add_action_spaces(data: dict[str, Any], names, source: str, reg: Registry | None = None) -> dict[str, Any]:
+    """``data`` with ``{kind = name}`` appended to its ``action_spaces`` for each registered
+    action space ``name`` it does not list (its params are the defaults of its Params model)."""
+    reg = reg or get_registry()
+    spaces = data.get("action_spaces")
+    spaces = list(spaces) if isinstance(spaces, list) else []
+    listed = {a.get("kind") for a in spaces if isinstance(a, dict)}
+    for name in names:
+        if name in listed:
+            continue
+        if name not in reg.entries["action_space"]:
+            raise ConfigError(f"--action-space {name!r}: " + _unknown("action space", name, reg.names("action_space")))
+        spaces.append({"kind": name})
+        listed.add(name)
+    return {**data, "action_spaces": spaces}
+
+
+# -- inheritance (extends) ---------------------------------------------------------------
+
+#: keys of an extending file that are instructions, not config fields
+ADD_ACTION_SPACES = "add_action_spaces"
+
+
+def merge_config(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
+    """``child`` merged onto ``base``: tables merge key by key (recursively), except a plugin
+    table whose ``kind`` differs from the base's (``[evaluation.backend] kind = "sim"``),
+    which replaces it; every other value, arrays and arrays of tables (``action_spaces``,
+    ``randomizers``, ``seeds``) included, replaces the base's value. Neither argument is
+    changed."""
+    out = dict(base)
+    for key, value in child.items():
+        old = out.get(key)
+        if isinstance(value, dict) and isinstance(old, dict) and value.get("kind", old.get("kind")) == old.get("kind"):
+            out[key] = merge_config(old, value)
+        else:
+            out[key] = value
+    return out
+
+
+def resolve_extends(data: dict[str, Any], source: str, reg: Registry | None = None, *, base_dir: Path | None = None,
+                    _chain: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``data`` (a parsed config file) with its ``extends`` resolved.
+
+    ``extends`` names the base: a registered experiment ID, or a path to a .toml file
+    (relative to the extending file's folder, ``base_dir``). The base is loaded (itself
+    resolved, if it extends another) and validated as a config of its own; then this
+    file's keys are merged onto it (:func:`merge_config`: tables key by key, arrays
+    replace), and ``add_action_spaces`` (an array of action-space tables, allowed only
+    beside ``extends``) is appended to the resolved ``action_spaces``. An extending file
+    must give its own ``id``. The result records ``extends`` and ``extends_hash`` (the
+    base's config hash); an ``extends_hash`` written in the file must equal it.
+    """
+    if not isinstance(data, dict) or "extends" not in data:
+        if isinstance(data, dict) and ADD_ACTION_SPACES in data:
+            raise ConfigError(f"{source}: {ADD_ACTION_SPACES}: only allowed in a file that extends another "
+                              f"(set extends = \"<experiment ID or file>\"), or list them in action_spaces")
+        return data
+    reg = reg or get_registry()
+    ref = data["extends"]
+    if not isinstance(ref, str) or not ref:
+        raise ConfigError(f"{source}: extends: must be an experiment ID or a .toml path (got {_shown(ref)})")
+    if ref in reg.entries["experiment"]:
+        base_path = Path(reg.get("experiment", ref))
+    else:
+        base_path = Path(os.path.expanduser(ref))
+        if not base_path.is_absolute() and base_dir is not None:
+            base_path = Path(base_dir) / base_path
+        try:
+            ok = ref.endswith(".toml") and base_path.is_file()
+        except OSError:
+            ok = False
+        if not ok:
+            raise ConfigError(f"{source}: extends: " + _unknown("experiment ID", ref, reg.entries["experiment"])
+                              + " (or a path to an existing .toml file)")
+    key = str(base_path.resolve())
+    if key in _chain:
+        raise ConfigError(f"{source}: extends: {ref!r} extends, through {len(_chain)} file(s), the file itself (a cycle)")
+    base_data = resolve_extends(read_toml(base_path), str(base_path), reg, base_dir=base_path.parent,
+                                _chain=_chain + (key,))
+    base_cfg = validate_dict(base_data, str(base_path), reg, resolved=True)
+    child = dict(data)
+    if "id" not in child:
+        raise ConfigError(f"{source}: id: a file that extends {ref!r} needs an id of its own (its results go under it)")
+    if child["id"] == base_cfg.id:
+        raise ConfigError(f"{source}: id: {child['id']!r} is the id of the experiment it extends; give it its own")
+    pinned = child.pop("extends_hash", None)
+    added = child.pop(ADD_ACTION_SPACES, None)
+    merged = merge_config(base_cfg.model_dump(mode="json", exclude_none=True), child)
+    if added is not None:
+        if not isinstance(added, list) or not all(isinstance(a, dict) for a in added):
+            raise ConfigError(f"{source}: {ADD_ACTION_SPACES}: must be an array of action-space tables, e.g. "
+                              f"[[{ADD_ACTION_SPACES}]] kind = \"my_space\" (got {_shown(added)})")
+        merged["action_spaces"] = list(merged.get("action_spaces", [])) + added
+    # the base's per-action-space entries follow the base's list: those of spaces the
+    # resolved list no longer has are dropped (a file listing only its own space inherits
+    # no scale for the base's spaces); the file's own entries are kept and checked as usual
+    names = {a.get("kind") for a in merged.get("action_spaces", []) if isinstance(a, dict)}
+    child_eval = child.get("evaluation") if isinstance(child.get("evaluation"), dict) else {}
+    ev = merged.get("evaluation")
+    if isinstance(ev, dict):
+        for field in ("action_scales", "ee_x_min"):
+            own = child_eval.get(field) if isinstance(child_eval.get(field), dict) else {}
+            if isinstance(ev.get(field), dict):
+                ev[field] = {k: v for k, v in ev[field].items() if k in names or k in own}
+    digest = config_hash(base_cfg)
+    if pinned is not None and pinned != digest:
+        raise ConfigError(f"{source}: extends_hash: the base {ref!r} ({base_path}) now has config hash {digest}, the file "
+                          f"pins {_shown(pinned)}: the base changed; check what changed (`actionbench config show {ref}`) "
+                          f"and update or remove extends_hash")
+    merged["extends"] = ref
+    merged["extends_hash"] = digest
+    return merged
 
 
 def apply_overrides(data: dict[str, Any], overrides, source: str, reg: Registry | None = None) -> dict[str, Any]:
@@ -486,9 +626,21 @@ def apply_overrides(data: dict[str, Any], overrides, source: str, reg: Registry 
             value = raw
         except RecursionError:
             raise ConfigError(f"--set {key.strip()}: value nested too deeply (got {raw[:40]!r}...)") from None
-        parts = key.strip().split(".")
-        node, sub = data, model
+        key = key.strip()
+        parts = key.split(".")
+        node, sub, members = data, model, None
         for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if isinstance(node, list):  # an array of plugin tables: an item by index or by its kind
+                idx = _list_item(node, part, key, ".".join(parts[:i]))
+                if last:
+                    node[idx] = value
+                    break
+                node = node[idx]
+                if not isinstance(node, dict):
+                    raise ConfigError(f"--set {key}: {'.'.join(parts[:i + 1])} is not a table")
+                sub = _member_for(members or [], node.get("kind"))
+                continue
             fields = _fields_of(sub)
             if fields is not None and part not in fields:
                 where = ".".join(parts[:i]) or "(top level)"
@@ -498,14 +650,119 @@ def apply_overrides(data: dict[str, Any], overrides, source: str, reg: Registry 
                     + (f"; did you mean {hint[0]!r}?" if hint else "")
                     + f" (valid: {', '.join(sorted(fields))})"
                 )
+            members = _list_members(sub, part)
             sub = _field_type(sub, part, node.get(part) if isinstance(node, dict) else None)
-            if i == len(parts) - 1:
+            if last and part == "kind" and i > 0 and node.get("kind", value) != value:
+                # another plugin: its own fields (defaults), not the old plugin's (an inherited full table)
+                node.clear()
                 node[part] = value
+            elif last:
+                node[part] = value
+            elif members is not None:
+                node = node.get(part)
+                if not isinstance(node, list):
+                    raise ConfigError(f"--set {key}: {'.'.join(parts[:i + 1])} is not set in this config (nothing to "
+                                      f"address by index or kind); set the whole array, e.g. --set '{parts[i]}=[...]'")
             else:
                 node = node.setdefault(part, {})
                 if not isinstance(node, dict):
                     raise ConfigError(f"--set {key}: {'.'.join(parts[:i+1])} is not a table")
     return data
+
+
+def _list_item(items: list, part: str, key: str, where: str) -> int:
+    """The index of ``part`` in an array of plugin tables: a 0-based index or an item's ``kind``."""
+    kinds = [a.get("kind") if isinstance(a, dict) else None for a in items]
+    if not items:
+        raise ConfigError(f"--set {key}: {where} has no items to address; set the whole array, e.g. --set '{where}=[...]'")
+    if part.isdigit():
+        if int(part) < len(items):
+            return int(part)
+        raise ConfigError(f"--set {key}: {where} has {len(items)} item(s), no index {part} (valid: 0..{len(items) - 1}, "
+                          f"or a kind: {', '.join(map(str, kinds))})")
+    if part in kinds:
+        return kinds.index(part)
+    hint = difflib.get_close_matches(part, [k for k in kinds if isinstance(k, str)], n=1)
+    raise ConfigError(f"--set {key}: no item of kind {part!r} in {where}" + (f"; did you mean {hint[0]!r}?" if hint else "")
+                      + f" (listed: {', '.join(map(str, kinds)) or 'none'}; or a 0-based index)")
+
+
+def _unwrap(tp):
+    """``tp`` without ``Annotated`` and ``Optional``."""
+    import typing
+
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is Annotated:
+            tp = typing.get_args(tp)[0]
+        elif origin is Union and type(None) in typing.get_args(tp):
+            rest = [a for a in typing.get_args(tp) if a is not type(None)]
+            tp = rest[0] if len(rest) == 1 else Union[tuple(rest)]
+        else:
+            return tp
+
+
+def _models_in(tp) -> list[type]:
+    import typing
+
+    tp = _unwrap(tp)
+    if isinstance(tp, type) and issubclass(tp, BaseModel):
+        return [tp]
+    if typing.get_origin(tp) is Union:
+        return [m for a in typing.get_args(tp) for m in _models_in(a)]
+    return []
+
+
+def _list_members(tp, name):
+    """The models an item of array field ``name`` of ``tp`` may be (None: not an array of tables)."""
+    import typing
+
+    fields = _fields_of(tp)
+    if fields is None or name not in fields:
+        return None
+    ann = _unwrap(fields[name].annotation)
+    if typing.get_origin(ann) is not list:
+        return None
+    return _models_in(typing.get_args(ann)[0]) or None
+
+
+def _member_for(members: list[type], kind):
+    for m in members:
+        kind_field = m.model_fields.get("kind")
+        if kind_field is not None and kind in getattr(kind_field.annotation, "__args__", ()):
+            return m
+    return members[0] if len(members) == 1 else None
+
+
+def _keys_at(model, loc) -> list[str] | None:
+    """The field names of the table at pydantic location ``loc`` of ``model`` (None where
+    ``loc`` does not lead to a table): for the "did you mean" of an unknown key."""
+    import typing
+
+    tp = model
+    for p in loc:
+        tp = _unwrap(tp)
+        origin = typing.get_origin(tp)
+        if isinstance(p, int):
+            if origin in (list, tuple):
+                tp = typing.get_args(tp)[0]
+                continue
+            return None
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            if p not in tp.model_fields:
+                return None
+            tp = tp.model_fields[p].annotation
+        elif origin is Union:
+            m = _member_for(_models_in(tp), p)
+            if m is None:
+                return None
+            tp = m
+        elif origin is dict:
+            tp = typing.get_args(tp)[1]
+        else:
+            return None
+    ms = _models_in(tp)
+    return list(ms[0].model_fields) if len(ms) == 1 else None
 
 
 def _fields_of(tp):
@@ -559,6 +816,12 @@ RESULT_NEUTRAL_FIELDS: tuple[tuple[str, ...], ...] = (("ppo", "pixel_shift"),)
 EXACT_REWRITE_FIELDS: tuple[tuple[str, ...], ...] = (("ppo", "conv1_space_to_depth"), ("ppo", "encoder_fusion"))
 
 
+#: how a config was written, not what it is: ``extends`` (the base it names) and
+#: ``extends_hash`` (that base's hash). Never part of a hash: a file that extends a base and
+#: one that spells the same resolved config out in full have one hash
+PROVENANCE_FIELDS: tuple[tuple[str, ...], ...] = (("extends",), ("extends_hash",))
+
+
 def result_neutral(cfg: BaseModel) -> tuple:
     """The values of :data:`RESULT_NEUTRAL_FIELDS` and :data:`EXACT_REWRITE_FIELDS` in
     ``cfg`` (None where absent): what builds other functions without changing a hash."""
@@ -582,7 +845,7 @@ def hashable_dump(cfg: BaseModel) -> dict[str, Any]:
             node = node.get(key) if isinstance(node, dict) else None
         return node if isinstance(node, dict) else None
 
-    for path in RESULT_NEUTRAL_FIELDS + EXACT_REWRITE_FIELDS:
+    for path in RESULT_NEUTRAL_FIELDS + EXACT_REWRITE_FIELDS + PROVENANCE_FIELDS:
         if (node := parent(path)) is not None:
             node.pop(path[-1], None)
     for path, default in LATER_FIELDS.items():

@@ -20,9 +20,12 @@ def resolve_path(id_or_path: str, reg: Registry | None = None) -> Path:
     raise ConfigError(reg.unknown_message("experiment", id_or_path).replace("unknown experiment", "unknown experiment ID"))
 
 
-def load_experiment(id_or_path: str, overrides=(), reg: Registry | None = None):
+def load_experiment(id_or_path: str, overrides=(), reg: Registry | None = None, extra_action_spaces=()):
+    """The validated config of an experiment ID or file (its ``extends`` resolved, then
+    ``extra_action_spaces`` added, then the ``--set`` overrides: ``core.config.load_config``)
+    and the file it came from."""
     path = resolve_path(id_or_path, reg)
-    cfg = load_config(path, overrides, reg)
+    cfg = load_config(path, overrides, reg, extra_action_spaces=extra_action_spaces)
     if id_or_path in (reg or get_registry()).entries["experiment"] and cfg.id != id_or_path:
         raise ConfigError(f"{path}: id: file registered as {id_or_path!r} declares id {cfg.id!r}")
     return cfg, path

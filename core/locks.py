@@ -49,10 +49,14 @@ class FolderLock:
     def __init__(self, path: Path, fd: int):
         self.path = path
         self._fd = fd
-        self._finalizer = weakref.finalize(self, FolderLock._free, path, fd)
+        self._finalizer = weakref.finalize(self, FolderLock._free, path, fd, os.getpid())
 
     @staticmethod
-    def _free(path: Path, fd: int) -> None:
+    def _free(path: Path, fd: int, owner_pid: int) -> None:
+        if os.getpid() != owner_pid:
+            # a forked child's copy of the object (e.g. a worker process): the lock is the
+            # parent's; unlinking the file here would let a third process take the folder
+            return
         try:
             st_path, st_fd = os.stat(path), os.fstat(fd)
             if (st_path.st_dev, st_path.st_ino) == (st_fd.st_dev, st_fd.st_ino):

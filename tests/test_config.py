@@ -208,3 +208,133 @@ def test_config_show_explain_lists_descriptions():
     assert r.returncode == 0
     assert "ppo.num_envs = 1024    # Parallel training environments." in r.stdout
     assert "action_spaces.3.scale = 1.0    # rad/s per unit action" in r.stdout
+
+
+# -- inheritance (extends), --set on array items, "did you mean" for keys in files --------
+
+#: config hashes of the shipped experiments: results and runs are recorded under them, so no
+#: change of the config code may move them (docs/reports/*/manifest.json carry three of them)
+SHIPPED_HASHES = {
+    "fig-collision-jerk": "e6e43c0c0ade", "fig-pick-sim": "b79135655fbe", "fig-push-sim": "3b38da72fb59",
+    "tab-action-scaling": "52c2cd41743a", "table-real-pick": "f6907d3dc399", "table-real-push-dq003": "51870bf8507b",
+    "table-real-push": "17f402f85d31",
+}
+
+
+@pytest.mark.parametrize("exp_id", sorted(SHIPPED_HASHES))
+def test_shipped_experiment_hashes_unchanged(exp_id):
+    cfg, _ = load_experiment(exp_id)
+    assert cfg.extends is None and cfg.extends_hash is None
+    assert config_hash(cfg) == SHIPPED_HASHES[exp_id]
+
+
+def test_shipped_hashes_match_committed_reports():
+    import json
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "reports"
+    for m in sorted(root.glob("*/manifest.json")):
+        data = json.loads(m.read_text())
+        cfg, _ = load_experiment(data["experiment"])
+        assert config_hash(cfg) == data["config_hash"], m
+
+
+EXTENDS = """
+extends = "table-real-pick"
+id = "mine-real-pick"
+[[add_action_spaces]]
+kind = "ee_position_increment"
+scale = 0.02
+[evaluation.action_scales]
+ee_position_increment = 0.01
+"""
+
+
+def test_extends_merges_and_records_the_base(tmp_path):
+    base, _ = load_experiment("table-real-pick")
+    cfg = load_config(write(tmp_path, EXTENDS))
+    assert [a.kind for a in cfg.action_spaces] == [a.kind for a in base.action_spaces] + ["ee_position_increment"]
+    assert cfg.evaluation.action_scales == {**base.evaluation.action_scales, "ee_position_increment": 0.01}
+    assert cfg.evaluation.trials == base.evaluation.trials and cfg.training == "fig-pick-sim"
+    assert cfg.reported == base.reported and cfg.robot == base.robot
+    assert cfg.extends == "table-real-pick" and cfg.extends_hash == config_hash(base)
+    # a file spelling out the same resolved config has the same hash (extends* are provenance only)
+    from actionbench.core.config import to_toml
+
+    full = to_toml(cfg).replace('extends = "table-real-pick"\n', "")
+    full = "\n".join(line for line in full.splitlines() if not line.startswith("extends_hash"))
+    assert config_hash(load_config(write(tmp_path, full, "full.toml"))) == config_hash(cfg)
+    # `config show` output loads back to the same config (idempotent)
+    assert load_config(write(tmp_path, to_toml(cfg), "shown.toml")) == cfg
+
+
+def test_extends_rules(tmp_path):
+    # arrays replace; the base's per-space scales of spaces no longer listed are dropped
+    cfg = load_config(write(tmp_path, 'extends = "table-real-pick"\nid = "only-v"\nseeds = [0]\n'
+                            '[[action_spaces]]\nkind = "joint_velocity"\nscale = 1.0\n'))
+    assert [a.kind for a in cfg.action_spaces] == ["joint_velocity"] and cfg.seeds == [0]
+    assert cfg.evaluation.action_scales == {"joint_velocity": 0.2} and cfg.evaluation.ee_x_min == {}
+    # a plugin table of another kind replaces the base's
+    cfg = load_config(write(tmp_path, 'extends = "table-real-pick"\nid = "on-sim"\n[evaluation.backend]\nkind = "sim"\n'))
+    assert cfg.evaluation.backend.kind == "sim"
+    # a path base, relative to the extending file; chains resolve
+    write(tmp_path, EXTENDS, "mid.toml")
+    cfg = load_config(write(tmp_path, 'extends = "mid.toml"\nid = "leaf"\n[evaluation]\ntrials = 3\n', "leaf.toml"))
+    assert cfg.evaluation.trials == 3 and cfg.action_spaces[-1].kind == "ee_position_increment"
+    cases = [
+        ('extends = "table-real-pik"\nid = "x"\n', "did you mean 'table-real-pick'"),
+        ('extends = "table-real-pick"\n', "needs an id of its own"),
+        ('extends = "table-real-pick"\nid = "table-real-pick"\n', "id of the experiment it extends"),
+        ('extends = "table-real-pick"\nid = "x"\nextends_hash = "000000000000"\n', "the base changed"),
+        ('extends = "table-real-pick"\nid = "x"\n[[add_action_spaces]]\nkind = "joint_velocity"\nscale = 1.0\n', "listed twice"),
+        ('id = "x"\nkind = "training"\n[task]\nkind = "PandaPickCuboid"\n[[add_action_spaces]]\nkind = "joint_velocity"\nscale = 1.0\n',
+         "only allowed in a file that extends"),
+        ('extends = "table-real-pick"\nid = "x"\n[evaluation]\ntrails = 3\n', "did you mean 'trials'"),
+        ('extends = "cycle.toml"\nid = "x"\n', "a cycle"),
+    ]
+    for i, (text, fragment) in enumerate(cases):
+        name = "cycle.toml" if "cycle" in text else f"bad{i}.toml"
+        p = write(tmp_path, text, name)
+        with pytest.raises(ConfigError) as exc:
+            load_config(p)
+        assert fragment in str(exc.value) and str(p) in str(exc.value), (text, str(exc.value))
+
+
+def test_unknown_key_in_a_file_suggests(tmp_path):
+    p = write(tmp_path, BASE.replace("scale = 1.0", "scal = 1.0") + "[ppo]\nlearnin_rate = 1e-4\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    msg = str(exc.value)
+    assert "action_spaces.0.scal: unknown key 'scal'; did you mean 'scale'?" in msg
+    assert "ppo.learnin_rate: unknown key 'learnin_rate'; did you mean 'learning_rate'?" in msg
+
+
+def test_override_addresses_action_spaces_by_name_or_index(tmp_path):
+    path = write(tmp_path, EXTENDS)
+    cfg = load_config(path, ["action_spaces.ee_position_increment.scale=0.3", "action_spaces.0.scale=0.07"])
+    assert cfg.action_spaces[-1].scale == 0.3 and cfg.action_spaces[0].scale == 0.07
+    for override, fragment in [
+        ("action_spaces.ee_position_incremnt.scale=0.3", "did you mean 'ee_position_increment'"),
+        ("action_spaces.9.scale=1", "no index 9"),
+        ("action_spaces.4.scal=1", "did you mean 'scale'"),
+        ("randomizers.0.alpha=1", "has no items to address"),
+    ]:
+        with pytest.raises(ConfigError, match=fragment):
+            load_config(path, [override])
+    # switching a plugin's kind drops the old plugin's (inherited) fields
+    assert load_config(path, ["evaluation.backend.kind=sim"]).evaluation.backend.kind == "sim"
+
+
+def test_extra_action_space_gets_its_params_defaults():
+    from actionbench.core.config import load_config as lc
+
+    _, path = load_experiment("fig-pick-sim")
+    cfg = lc(path, ["action_spaces.ee_position_increment.scale=0.03"], extra_action_spaces=["ee_position_increment"])
+    assert cfg.action_spaces[-1].kind == "ee_position_increment" and cfg.action_spaces[-1].scale == 0.03
+    assert lc(path, extra_action_spaces=["ee_position_increment"]).action_spaces[-1].workspace_z == (0.02, 0.5)
+    with pytest.raises(ConfigError, match="did you mean 'joint_velocity'"):
+        lc(path, extra_action_spaces=["joint_velocty"])
+
+
+def test_cli_validate_takes_ids():
+    r = run_cli("validate", "table-real-pick")
+    assert r.returncode == 0 and "valid (id table-real-pick, hash f6907d3dc399)" in r.stdout

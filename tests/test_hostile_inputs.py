@@ -569,3 +569,26 @@ def test_two_processes_racing_for_one_lock_get_one_winner(tmp_path):
              for _ in range(3)]
     outs = sorted(p.communicate(timeout=60)[0].strip() for p in procs)
     assert outs == ["refused", "refused", "won"], outs
+
+
+def test_a_forked_childs_copy_of_a_lock_does_not_free_it(tmp_path):
+    """A worker process forked while the lock is held (its copy of the lock object dies
+    with it) leaves the parent's lock file and flock in place."""
+    import os
+
+    from actionbench.core.errors import LockError
+    from actionbench.core.locks import acquire
+
+    lk = acquire(tmp_path, "evaluate", command="parent")
+    pid = os.fork()
+    if pid == 0:  # child: drop its copy of the lock, as a worker's garbage collection would
+        try:
+            lk.release()
+        finally:
+            os._exit(0)
+    os.waitpid(pid, 0)
+    assert (tmp_path / ".locks" / "evaluate.lock").exists()
+    with pytest.raises(LockError):
+        acquire(tmp_path, "evaluate", command="third")
+    lk.release()
+    acquire(tmp_path, "evaluate", command="after").release()

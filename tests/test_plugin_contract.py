@@ -14,6 +14,13 @@ REG = get_registry()
 ROBOT = RobotSpec(tuple(Q_MIN), tuple(Q_MAX), tuple(QD_MAX), 0.04)
 
 
+def test_public_robot_spec_is_the_backends():
+    """``actionbench.tasks.panda.ROBOT_SPEC`` (docs/writing-a-plugin.md) is what the backends build spaces with."""
+    from actionbench.tasks.panda import ROBOT_SPEC, panda_robot_spec
+
+    assert ROBOT_SPEC == ROBOT and panda_robot_spec(0.02).ctrl_dt == 0.02
+
+
 def consistent_state(xp, batch=3, seed=0):
     """A batch of states where the last targets equal the measured configuration."""
     from actionbench.tasks.panda.kinematics import forward_kinematics
@@ -32,10 +39,16 @@ def make_space(name):
 
 @pytest.mark.parametrize("name", REG.names("action_space"))
 def test_zero_action_holds_still(name):
+    """Increments and velocities: a zero action keeps the arm where it is. Not demanded of an
+    absolute space (``absolute = True``: its zero action is a definite target); its command
+    must still have the right shapes and finite values."""
     space = make_space(name)
     st = consistent_state(np)
     cmd = space.command(np.zeros((3, 7), np.float32), st)
     assert cmd.target.shape == (3, 7) and cmd.ik_failed.shape == (3,)
+    if getattr(space, "absolute", False):
+        assert np.all(np.isfinite(cmd.target)) and np.all(np.isfinite(cmd.joint_target))
+        pytest.skip(f"{name} is absolute (absolute = True): a zero action is a target, not 'hold still'")
     assert not np.any(cmd.ik_failed)
     np.testing.assert_allclose(cmd.joint_target, st.q, atol=2e-4)
     if space.actuator == "velocity":

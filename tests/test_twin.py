@@ -367,3 +367,72 @@ def test_twin_backend_plugin_runs_episodes(cfg, dx_spec):
     backend.run_episodes(dx_spec, policy, EL.start_poses(cfg)[7:8], records.append)
     (r,) = records
     assert r["success"] and r["backend"] == "twin" and tuple(r) == EPISODE_COLUMNS
+
+
+def test_crop_render_is_the_full_frames_crop(cfg, dx_spec):
+    """The policy input rendered from the crop alone (a framebuffer as wide as the crop's
+    right edge, the same 640x480 viewport) is pixel for pixel the full frame's crop, on
+    frames along a moving arm; and an unread frame is never rendered."""
+    from actionbench.plugins.backends.image_pipeline import centre_square_crop, preprocess
+
+    io = TwinRobotIO(dx_spec, TwinParams())
+    try:
+        ep = EL.start_poses(cfg)[3]
+        io.reset_scene(ep)
+        q0 = io.read().q.copy()
+        assert io.frames_rendered == {"full": 0, "crop": 0}  # nothing read the image
+        for k in range(6):
+            io.send_joint_position(q0 + 0.08 * k * np.array([1, -1, 1, 1, -1, 1, 1]))
+            io.advance(0.2)
+            m = io.read()
+            px = m.policy_pixels(64)
+            crop = io._frame_cache[2].copy()
+            io._frame_cache = None
+            full = m.image  # renders the full 640x480 frame now
+            assert np.array_equal(crop, centre_square_crop(full))
+            assert np.array_equal(px, preprocess(full, 64))
+        assert io.frames_rendered == {"full": 6, "crop": 6}
+    finally:
+        io.close()
+
+
+def test_lazy_observation_reads_like_a_dict():
+    calls = []
+
+    def make():
+        calls.append(1)
+        return np.ones(2)
+
+    obs = EL._Observation({"_prop": np.zeros(3)}, "pixels/view_0", make)
+    assert "pixels/view_0" in obs and not calls
+    assert obs["_prop"].shape == (3,) and not calls
+    assert obs["pixels/view_0"].shape == (2,) and len(calls) == 1
+    obs2 = EL._Observation({"_prop": np.zeros(3)}, "pixels/view_0", make)
+    assert set(dict(obs2)) == {"_prop", "pixels/view_0"} and len(calls) == 2
+    obs3 = EL._Observation({"_prop": np.zeros(3)}, "pixels/view_0", make)
+    assert sorted({**obs3}) == ["_prop", "pixels/view_0"] and obs3.get("pixels/view_0") is not None
+    with pytest.raises(KeyError):
+        obs3["nope"]
+
+
+def test_parallel_trials_match_serial_and_resume(cfg, tmp_path):
+    """reproduce's trial loop with 2 worker processes writes the same episodes.csv as one
+    process; killed half way (here: half the trials on file), it finishes the rest."""
+    from actionbench.plugins.report.reproduce import backend_for, evaluate_runs, extra_runs, trained_runs
+
+    path = load_experiment("table-real-pick")[1]
+    eps = EL.start_poses(cfg)[:2]
+    runs = [r for r in trained_runs(cfg, "shipped", None)[0] if r.action_space == "joint_velocity"] + extra_runs(cfg)
+    backend = backend_for(cfg, "twin")
+    ser = evaluate_runs(cfg, path, runs, backend, tmp_path / "serial", eps, jobs=1)
+    par = evaluate_runs(cfg, path, runs, backend, tmp_path / "par", eps, jobs=2)
+    for a, b in zip(ser, par):
+        assert (a / "episodes.csv").read_text() == (b / "episodes.csv").read_text()
+        assert (b / "DONE").exists()
+    # resume: drop the last trial of the first run and its DONE; the rerun redoes only it
+    f = par[0] / "episodes.csv"
+    lines = f.read_text().splitlines(keepends=True)
+    f.write_text("".join(lines[:-1]))
+    (par[0] / "DONE").unlink()
+    evaluate_runs(cfg, path, runs, backend, tmp_path / "par", eps, jobs=2)
+    assert f.read_text() == (ser[0] / "episodes.csv").read_text() and (par[0] / "DONE").exists()

@@ -171,6 +171,93 @@ def _measured_scene(m, true_scene=None):
     )
 
 
+def _pixels_of(m, size: int) -> Callable[[], np.ndarray]:
+    """The policy input of measurement ``m``, computed when called: ``preprocess(m.image,
+    size)`` (zeros without a camera); a twin measurement renders only the crop it needs
+    (``policy_pixels``)."""
+    from actionbench.plugins.backends.image_pipeline import preprocess
+
+    def pixels() -> np.ndarray:
+        fast = getattr(m, "policy_pixels", None)
+        if fast is not None:
+            return fast(size)
+        return preprocess(m.image, size) if m.image is not None else np.zeros((size, size, 3), np.float32)
+
+    return pixels
+
+
+class _Observation(dict):
+    """The observation dict, its pixel entry computed on first read: a policy that never
+    reads pixels (the scripted pick with the twin's ground truth) costs no render. Every
+    way of reading it (``obs[k]``, ``get``, ``in``, iteration, ``items``, ``dict(obs)``,
+    ``{**obs}``, ``copy``) sees all its keys and values; code that reads the dict's storage
+    below Python (a C extension) gets the values only after one of those."""
+
+    __slots__ = ("_lazy_key", "_make")
+
+    def __init__(self, data: dict, lazy_key: str, make: Callable[[], Any]):
+        super().__init__(data)
+        self._lazy_key, self._make = lazy_key, make
+
+    def _fill(self) -> None:
+        make = self._make
+        if make is not None:
+            self._make = None
+            dict.__setitem__(self, self._lazy_key, make())
+
+    def __missing__(self, key):
+        if key == self._lazy_key and self._make is not None:
+            self._fill()
+            return dict.__getitem__(self, key)
+        raise KeyError(key)
+
+    def get(self, key, default=None):
+        if key == self._lazy_key:
+            self._fill()
+        return dict.get(self, key, default)
+
+    def __contains__(self, key):
+        return (key == self._lazy_key and self._make is not None) or dict.__contains__(self, key)
+
+    def __iter__(self):
+        self._fill()
+        return dict.__iter__(self)
+
+    def __len__(self):
+        self._fill()
+        return dict.__len__(self)
+
+    def keys(self):
+        self._fill()
+        return dict.keys(self)
+
+    def values(self):
+        self._fill()
+        return dict.values(self)
+
+    def items(self):
+        self._fill()
+        return dict.items(self)
+
+    def copy(self):
+        self._fill()
+        return dict(self)
+
+    def __repr__(self):
+        self._fill()
+        return dict.__repr__(self)
+
+    def __eq__(self, other):
+        self._fill()
+        return dict.__eq__(self, other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __reduce__(self):
+        self._fill()
+        return (dict, (dict(self),))
+
+
 def _is_operator_abort(exc: BaseException) -> bool:
     return type(exc).__name__ == "OperatorAbort"
 
@@ -233,7 +320,6 @@ def run_protocol_episodes(
 
 def _run_one(env_spec, io, policy, ep: EpisodeSpec, limits: ProtocolLimits, *, backend: str, operator):
     """One trial: ``(record, abort)``, ``abort`` the operator-abort exception or None."""
-    from actionbench.plugins.backends.image_pipeline import preprocess
     from actionbench.tasks import metrics as M
 
     cfg = env_spec.cfg
@@ -316,9 +402,8 @@ def _run_one(env_spec, io, policy, ep: EpisodeSpec, limits: ProtocolLimits, *, b
                 break
 
             # ---- observation and action
-            pixels = preprocess(m.image, size) if m.image is not None else np.zeros((size, size, 3), np.float32)
             prop = task.proprio(_measured_scene(m, scene), last_action.astype(np.float64), np.asarray(grasped), noise)
-            obs = {"pixels/view_0": pixels, "_prop": np.asarray(prop, dtype=np.float32)}
+            obs = _Observation({"_prop": np.asarray(prop, dtype=np.float32)}, "pixels/view_0", _pixels_of(m, size))
             privileged = priv_fn() if priv_fn is not None else None
             raw = np.asarray(policy.act(obs, privileged), dtype=np.float64).reshape(-1)
             if raw.shape != (adim,):

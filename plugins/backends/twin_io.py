@@ -105,8 +105,63 @@ def _gl_context_ready() -> None:
             pass
 
 
+def _as_slice(index):
+    """``index`` (1-D integer array) as a slice where it is a contiguous ascending range, else
+    the array: indexing by a slice reads the same values without a gather."""
+    idx = np.asarray(index).reshape(-1)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
+    return idx
+
+
 def _yaw_quat(yaw: float) -> np.ndarray:
     return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def _crop_box(width: int, height: int):
+    from .image_pipeline import centre_crop_box
+
+    return centre_crop_box(width, height)
+
+
+def _crop_of(frame: np.ndarray) -> np.ndarray:
+    from .image_pipeline import centre_square_crop
+
+    return np.ascontiguousarray(centre_square_crop(frame))
+
+
+_PENDING = object()
+
+
+class TwinMeasurement(Measurement):
+    """A twin :class:`Measurement` whose camera frame is rendered only when it is read: a
+    policy that never looks at pixels (the scripted pick, which reads the twin's ground
+    truth) and the gripper's width checks cost no render. Rendering reads a copy of the
+    frame's physics state, never the live one, so when (or whether) it happens changes
+    nothing else. :meth:`policy_pixels` gives ``image_pipeline.preprocess(image, size)``
+    from a render of the centre crop only (the same pixels, less work)."""
+
+    def __init__(self, *args, _io=None, _qpos=None, **kwargs):
+        self._io, self._qpos = _io, _qpos
+        super().__init__(*args, **kwargs)
+
+    @property
+    def image(self):
+        if self._image is _PENDING:
+            self._image = self._io._render_full(self.t_image, self._qpos)
+        return self._image
+
+    @image.setter
+    def image(self, value):
+        self._image = value
+
+    def policy_pixels(self, size: int) -> np.ndarray:
+        from .image_pipeline import preprocess
+
+        if self._image is not _PENDING:
+            return preprocess(self._image, size)
+        crop = self._io._render_crop(self.t_image, self._qpos)
+        return preprocess(crop, size)  # the crop of a square is itself: the same numbers as from the full frame
 
 
 class TwinRobotIO(RobotIO):
@@ -137,8 +192,8 @@ class TwinRobotIO(RobotIO):
         self.model = self._make_model(env_spec, seed)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        self._qa = np.asarray(self.ids["qpos_arm"])
-        self._va = np.asarray(self.ids["qvel_arm"])
+        self._qa = _as_slice(self.ids["qpos_arm"])  # a slice where contiguous: views, no gather per substep
+        self._va = _as_slice(self.ids["qvel_arm"])
         self._qf = np.asarray(self.ids["qpos_fingers"])
         self._box_q = int(self.ids["qpos_box"])
         self._box_v = int(self.ids["qvel_box"])
@@ -169,11 +224,15 @@ class TwinRobotIO(RobotIO):
         self.render_enabled = render
         keep = int(math.ceil(p.camera_latency_s / self.sim_dt)) + self.n_sub + 4
         self._history: deque = deque(maxlen=keep)
-        self._frame_cache: tuple[float, np.ndarray] | None = None
+        self._frame_cache: tuple[float, str, np.ndarray] | None = None  # (time, "full" or "crop", pixels)
         self._renderer = None
         self._rdata = mujoco.MjData(m) if render else None
         self._cam = int(self.ids["camera"])
         self.sim_steps = 0  # physics steps taken (for benchmarks)
+        self.frames_rendered = {"full": 0, "crop": 0}  # camera renders (for benchmarks)
+        self._version = 0  # bumped whenever the physics state changes (scene_state's cache key)
+        self._scene_cache: tuple | None = None
+        self._crop_renderer = None
         mujoco.mj_forward(m, self.data)
         self._hold_here()
         self._push_history()
@@ -246,7 +305,8 @@ class TwinRobotIO(RobotIO):
         while pending and pending[0][0] <= t + 1e-9:
             _, self._mode, self._target = pending.popleft()
             self._t_cmd = t
-        qd = d.qvel[self._va]
+        va = self._va
+        qd = d.qvel[va]
         if self._mode == "velocity":
             if t - self._t_cmd <= self.velocity_hold_s + 1e-9:
                 tau = self.Kv * (self._target - qd)
@@ -256,7 +316,7 @@ class TwinRobotIO(RobotIO):
             tau = self.K * (self._target - d.qpos[self._qa]) - self.D * qd
         np.minimum(tau, TAU_MAX, out=tau)
         np.maximum(tau, _NEG_TAU_MAX, out=tau)
-        d.qfrc_applied[self._va] = tau
+        d.qfrc_applied[va] = tau
         if self._grip_act >= 0:
             step = self._grip_rate * self.sim_dt
             diff = self._grip_goal - self._grip_ctrl
@@ -264,6 +324,7 @@ class TwinRobotIO(RobotIO):
             d.ctrl[self._grip_act] = self._grip_ctrl
         mujoco.mj_step(self.model, d)
         self.sim_steps += 1
+        self._version += 1
         if self.render_enabled:
             self._history.append((d.time, d.qpos.copy()))
 
@@ -292,14 +353,14 @@ class TwinRobotIO(RobotIO):
         from actionbench.tasks.panda.kinematics import forward_kinematics
 
         ee_pos, ee_rot = forward_kinematics(q)
-        image, t_image = self._frame() if self.render_enabled else (None, float("nan"))
         width = self.finger_width()
         grasped = self._grasped and (-GRASP_EPSILON_INNER < width < GRASP_EPSILON_OUTER)
-        return Measurement(
-            q=q, qd=qd, ee_pos=np.asarray(ee_pos, dtype=float), ee_rot=np.asarray(ee_rot, dtype=float),
-            finger_width=width, grasped=bool(grasped), image=image, t_state=float(d.time), t_image=t_image,
-            collided=self._robot_collision(),
-        )
+        fields = dict(q=q, qd=qd, ee_pos=np.asarray(ee_pos, dtype=float), ee_rot=np.asarray(ee_rot, dtype=float),
+                      finger_width=width, grasped=bool(grasped), t_state=float(d.time), collided=self._robot_collision())
+        if not self.render_enabled:
+            return Measurement(image=None, t_image=float("nan"), **fields)
+        t_image, qpos = self._frame_state()
+        return TwinMeasurement(image=_PENDING, t_image=t_image, _io=self, _qpos=qpos, **fields)
 
     def _robot_collision(self) -> bool:
         """What the robot's collision detection would flag: contact of the arm or hand
@@ -307,6 +368,7 @@ class TwinRobotIO(RobotIO):
         from actionbench.tasks.metrics import cube_collision
 
         s = self.scene_state()
+        self._scene_cache = (self._version, s)  # handed once to the scene_state() call that follows a read
         cube = cube_collision(s.hand_box, s.left_pad_box, s.right_pad_box, s.arm_box)
         return bool(s.floor_contact or cube or s.self_contact)
 
@@ -374,9 +436,11 @@ class TwinRobotIO(RobotIO):
         self.advance(0.3)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for name in ("_renderer", "_crop_renderer"):
+            r = getattr(self, name, None)
+            if r is not None:
+                r.close()
+                setattr(self, name, None)
 
     def __del__(self):  # pragma: no cover - best effort
         try:
@@ -386,31 +450,76 @@ class TwinRobotIO(RobotIO):
 
     # ---------------------------------------------------------------- camera
 
-    def _frame(self) -> tuple[np.ndarray, float]:
-        """The 640x480 RGB frame ``camera_latency_s`` old, and its time stamp."""
+    def _frame_state(self) -> tuple[float, np.ndarray]:
+        """Time and qpos of the physics step ``camera_latency_s`` ago (the frame a read sees)."""
         want = self.data.time - self.params.camera_latency_s
         chosen = self._history[0]
         for entry in reversed(self._history):
             if entry[0] <= want + 1e-9:
                 chosen = entry
                 break
-        t, qpos = chosen
-        if self._frame_cache is not None and self._frame_cache[0] == t:
-            return self._frame_cache[1], t
-        if self._renderer is None:
-            _gl_context_ready()
-            self._renderer = mujoco.Renderer(self.model, height=self.params.camera_height, width=self.params.camera_width)
-            flags = self._renderer.scene.flags
-            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        return chosen
+
+    def _frame(self) -> tuple[np.ndarray, float]:
+        """The 640x480 RGB frame ``camera_latency_s`` old, and its time stamp."""
+        t, qpos = self._frame_state()
+        return self._render_full(t, qpos), t
+
+    def _new_renderer(self, width: int):
+        _gl_context_ready()
+        r = mujoco.Renderer(self.model, height=self.params.camera_height, width=width)
+        flags = r.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        return r
+
+    def _update_scene(self, renderer, qpos) -> None:
         rd = self._rdata
         rd.qpos[:] = qpos
         mujoco.mj_kinematics(self.model, rd)
         mujoco.mj_camlight(self.model, rd)
-        self._renderer.update_scene(rd, camera=self._cam)
+        renderer.update_scene(rd, camera=self._cam)
+
+    def _render_full(self, t: float, qpos) -> np.ndarray:
+        cache = self._frame_cache
+        if cache is not None and cache[0] == t and cache[1] == "full":
+            return cache[2]
+        if self._renderer is None:
+            self._renderer = self._new_renderer(self.params.camera_width)
+        self._update_scene(self._renderer, qpos)
         img = self._renderer.render().copy()
-        self._frame_cache = (t, img)
-        return img, t
+        self.frames_rendered["full"] += 1
+        self._frame_cache = (t, "full", img)
+        return img
+
+    def _render_crop(self, t: float, qpos) -> np.ndarray:
+        """The centred square crop of the frame at ``t`` (``image_pipeline.centre_crop_box``),
+        pixel for pixel the crop of :meth:`_render_full`'s frame, from less work: the same
+        640x480 viewport (so the same projection and window coordinates) on a framebuffer
+        only as wide as the crop's right edge (the GL clips the columns right of it), and only
+        the crop read back. Narrower buffers that would also drop the left columns (a shifted
+        or a square viewport) change pixels (docs/measurements.md, 2026-12-22)."""
+        cache = self._frame_cache
+        if cache is not None and cache[0] == t:
+            return cache[2] if cache[1] == "crop" else _crop_of(cache[2])
+        w, h = self.params.camera_width, self.params.camera_height
+        x0, y0, side = _crop_box(w, h)
+        r = self._crop_renderer
+        if r is None:
+            r = self._crop_renderer = self._new_renderer(x0 + side)
+        ctx, con = getattr(r, "_gl_context", None), getattr(r, "_mjr_context", None)
+        if con is None or not hasattr(mujoco, "mjr_readPixels"):  # another Renderer layout: the plain way
+            return _crop_of(self._render_full(t, qpos))
+        self._update_scene(r, qpos)
+        if ctx is not None:
+            ctx.make_current()
+        mujoco.mjr_render(mujoco.MjrRect(0, 0, w, h), r.scene, con)
+        out = np.empty((side, side, 3), np.uint8)
+        mujoco.mjr_readPixels(out, None, mujoco.MjrRect(x0, h - y0 - side, side, side), con)
+        img = np.ascontiguousarray(out[::-1])
+        self.frames_rendered["crop"] += 1
+        self._frame_cache = (t, "crop", img)
+        return img
 
     # ---------------------------------------------------------------- twin-only
 
@@ -433,6 +542,7 @@ class TwinRobotIO(RobotIO):
         self._grasped = False
         self.rng = np.random.default_rng(int(episode.seed))
         mujoco.mj_forward(m, d)
+        self._version += 1
         self._history.clear()
         self._frame_cache = None
         self._hold_here()
@@ -450,6 +560,7 @@ class TwinRobotIO(RobotIO):
         the operator (or the reference's automatic re-placement) does on the robot."""
         self._set_box(episode.box_xy, episode.box_yaw)
         mujoco.mj_forward(self.model, self.data)
+        self._version += 1
         self.advance(settle_s)
 
     def privileged(self) -> dict:
@@ -472,9 +583,13 @@ class TwinRobotIO(RobotIO):
         """The scene now, as arrays of its own: NumPy indexing of ``MjData``'s buffers
         gives views, which the next physics step would overwrite, so the protocol loop's
         step-to-step differences (pushed distance, the push reward's displacement) would
-        read 0 (they did, until 2026-12-13)."""
+        read 0 (they did, until 2026-12-13). The first call after :meth:`read` returns the
+        scene ``read`` built for its collision flag (physics has not moved since), once."""
         from .env_spec import scene_state_from
 
+        cached, self._scene_cache = self._scene_cache, None
+        if cached is not None and cached[0] == self._version:  # the one read() just built for this state
+            return cached[1]
         d = self.data
         arrays = [np.array(a) for a in (d.qpos, d.qvel, d.qacc, d.site_xpos, d.site_xmat, d.xpos, d.xmat, d.sensordata,
                                         d.geom_xpos, d.cam_xpos, d.cam_xmat)]

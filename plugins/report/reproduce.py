@@ -26,6 +26,8 @@ from actionbench.core.provenance import atomic_write_json, atomic_write_text, ma
 from actionbench.core.registry import get_registry
 from actionbench.core.results import EPISODE_COLUMNS, LATER_EPISODE_COLUMNS, eval_dir, is_done, train_dir, trained_policy_name
 
+from .protocol_env import make_policy, protocol_env_spec  # noqa: F401  (public here too)
+
 
 @dataclass
 class PolicyRun:
@@ -50,15 +52,25 @@ def final_return(run_dir: Path) -> float:
     return float(read_metrics(run_dir / "metrics.csv")["eval/episode_reward"][-1])
 
 
-def trained_runs(cfg, checkpoints: str, seeds: Optional[list[int]]) -> tuple[list[PolicyRun], list[str]]:
-    """Policy runs for every action space, and notes on what is missing."""
+def trained_runs(cfg, checkpoints: str, seeds: Optional[list[int]], with_shipped: bool = False) -> tuple[list[PolicyRun], list[str]]:
+    """Policy runs for every action space, and notes on what is missing. ``with_shipped``
+    (``--checkpoints DIR --with-shipped``): an action space with no finished training run
+    in DIR is evaluated with its shipped policy instead (a note says which)."""
     from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
 
     runs, notes = [], []
     k = cfg.evaluation.top_k_seeds
+    root = None if checkpoints == "shipped" else Path(checkpoints)
     for a in cfg.action_spaces:
         space = a.kind
-        if checkpoints == "shipped":
+        use_shipped = root is None
+        if root is not None and with_shipped:
+            use_shipped = not any(is_done(train_dir(root, cfg.training or cfg.id, space, s))
+                                  for s in (seeds if seeds is not None else cfg.seeds))
+            if use_shipped and shipped_policy_path(cfg.task.kind, space).exists():
+                notes.append(f"{space}: no finished training run under {root / (cfg.training or cfg.id) / 'train' / space}; "
+                             f"evaluating the shipped policy (--with-shipped)")
+        if use_shipped:
             p = shipped_policy_path(cfg.task.kind, space)
             if not p.exists():
                 notes.append(f"{space}: no shipped policy for {cfg.task.kind} ({p}); train one with "
@@ -67,7 +79,6 @@ def trained_runs(cfg, checkpoints: str, seeds: Optional[list[int]]) -> tuple[lis
             seed = read_meta(p).get("source", {}).get("seed")
             runs.append(PolicyRun(trained_policy_name(space, seed if seed is not None else 0), space, seed, p, "checkpoint"))
             continue
-        root = Path(checkpoints)
         cand = []
         for s in seeds if seeds is not None else cfg.seeds:
             d = train_dir(root, cfg.training or cfg.id, space, s)
@@ -125,33 +136,6 @@ def _cell(v):
 # -- running ----------------------------------------------------------------------------
 
 
-def protocol_env_spec(cfg, action_space: str, backend: str):
-    """The env spec an evaluation runs on ``backend``. The sim backend uses the training
-    action spaces unchanged; the twin and the real robot use the evaluation's action scales
-    (the paper's "Real" column) and add increments to the measured state, as the
-    real-robot code does (spaces without a ``base`` option, joint velocity, need nothing)."""
-    from actionbench.plugins.backends.env_spec import find_action_space_params, make_env_spec
-
-    ev = cfg.evaluation
-    ee_x_min = ev.ee_x_min.get(action_space)
-    if backend == "sim":
-        return make_env_spec(cfg, action_space, ee_x_min=ee_x_min)
-    params = find_action_space_params(cfg, action_space)
-    base = {"base": "measured"} if "base" in type(params).model_fields else None
-    return make_env_spec(cfg, action_space, scale=ev.action_scales.get(action_space), ee_x_min=ee_x_min, param_updates=base)
-
-
-def make_policy(run: PolicyRun, env_spec):
-    reg = get_registry()
-    if run.policy_kind == "checkpoint":
-        cls = reg.get("policy", "checkpoint")
-        params = cls.Params(path=str(run.checkpoint))
-    else:
-        cls = reg.get("policy", run.policy_kind)
-        params = run.policy_params or cls.Params()
-    return cls(params, task=env_spec.task, action_space=env_spec.action_space)
-
-
 def backend_for(cfg, name: Optional[str]):
     reg = get_registry()
     chosen = cfg.evaluation.backend
@@ -201,7 +185,38 @@ def _set_aside_if_stale(folder: Path, ident: dict) -> None:
     click.echo(f"note: {folder} {what}: moved to {dest}; evaluating afresh", err=True)
 
 
-def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episodes, bar=None) -> Path:
+class _RunProgress:
+    """One policy run's folder while its trials run: the rows on file, the trials to do."""
+
+    def __init__(self, cfg, run: PolicyRun, backend, folder: Path, ep_file: Path, rows: list, todo: list, man: dict, bar):
+        self.cfg, self.run, self.backend, self.folder, self.ep_file = cfg, run, backend, folder, ep_file
+        self.rows, self.todo, self.man, self.bar = rows, todo, man, bar
+        self.left = len(todo)
+        self.t0 = time.time()
+
+    def on_episode(self, rec: dict) -> None:
+        run = self.run
+        rec = {**rec, "experiment": self.cfg.id, "policy": run.name, "action_space": run.action_space,
+               "seed": "" if run.seed is None else run.seed, "backend": self.backend.name}
+        self.rows.append(rec)
+        self.rows.sort(key=lambda r: int(r["episode"]))
+        write_episodes(self.ep_file, self.rows)
+        self.left -= 1
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{run.name} ep {rec['episode']} {'ok' if int(rec['success']) else rec['termination']}")
+            self.bar.update(1)
+
+    def finish(self) -> Path:
+        if self.todo:
+            self.man["wall_s"] = time.time() - self.t0
+            atomic_write_json(self.folder / "manifest.json", self.man)
+        atomic_write_text(self.folder / "DONE", time.strftime("%Y-%m-%dT%H:%M:%S\n"))
+        return self.folder
+
+
+def _prepare_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episodes, bar):
+    """The run's folder made ready (stale episodes set aside, finished trials counted,
+    manifest written): a :class:`_RunProgress`, or the folder when nothing is left to do."""
     if run.checkpoint is not None:  # a wrong or corrupted policy fails here, before any env is built
         from actionbench.plugins.training.checkpoints import check_policy_fits
 
@@ -226,26 +241,56 @@ def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episode
                    seed=run.seed, checkpoint=str(run.checkpoint) if run.checkpoint else None,
                    action_scale=spec.action_space.params.scale, identity=ident)
     atomic_write_json(folder / "manifest.json", man)
-    if todo:
-        policy = make_policy(run, spec)
-        rows = list(done_rows)
-        t0 = time.time()
+    state = _RunProgress(cfg, run, backend, folder, ep_file, list(done_rows), todo, man, bar)
+    state.spec = spec
+    return state
 
-        def on_episode(rec: dict) -> None:
-            rec = {**rec, "experiment": cfg.id, "policy": run.name, "action_space": run.action_space,
-                   "seed": "" if run.seed is None else run.seed, "backend": backend.name}
-            rows.append(rec)
-            rows.sort(key=lambda r: int(r["episode"]))
-            write_episodes(ep_file, rows)
-            if bar is not None:
-                bar.set_postfix_str(f"{run.name} ep {rec['episode']} {'ok' if int(rec['success']) else rec['termination']}")
-                bar.update(1)
 
-        backend.run_episodes(spec, policy, todo, on_episode)
-        man["wall_s"] = time.time() - t0
-        atomic_write_json(folder / "manifest.json", man)
-    atomic_write_text(folder / "DONE", time.strftime("%Y-%m-%dT%H:%M:%S\n"))
-    return folder
+def evaluate_run(cfg, cfg_path, run: PolicyRun, backend, out_root: Path, episodes, bar=None) -> Path:
+    """Evaluate one policy run in this process (its missing trials, one after another)."""
+    state = _prepare_run(cfg, cfg_path, run, backend, out_root, episodes, bar)
+    if isinstance(state, Path):
+        return state
+    if state.todo:
+        policy = make_policy(run, state.spec)
+        backend.run_episodes(state.spec, policy, state.todo, state.on_episode)
+    return state.finish()
+
+
+def evaluate_runs(cfg, cfg_path, runs: list[PolicyRun], backend, out_root: Path, episodes, bar=None,
+                  jobs: Optional[int] = None) -> list[Path]:
+    """Evaluate ``runs``: with ``jobs`` > 1 (default: the CPU count) and a backend that
+    allows it, their trials run in worker processes (:mod:`.parallel_trials`), the records
+    and files the same as :func:`evaluate_run`'s one run after another; else serially."""
+    from .parallel_trials import effective_jobs, run_parallel
+
+    if jobs is not None and int(jobs) < 1:
+        raise ConfigError(f"--jobs {jobs}: must be >= 1")
+    if effective_jobs(jobs, backend, len(runs) * len(episodes)) <= 1:
+        return [evaluate_run(cfg, cfg_path, r, backend, out_root, episodes, bar) for r in runs]
+    states = [_prepare_run(cfg, cfg_path, r, backend, out_root, episodes, bar) for r in runs]
+    live = [st for st in states if not isinstance(st, Path)]
+    tasks = [(st.run, ep) for st in live for ep in st.todo]
+    n = effective_jobs(jobs, backend, len(tasks))
+    by_name = {st.run.name: st for st in live}
+    if n <= 1:
+        for st in live:
+            if st.todo:
+                backend.run_episodes(st.spec, make_policy(st.run, st.spec), st.todo, st.on_episode)
+            st.finish()
+    else:
+        for st in live:
+            if not st.todo:  # every trial on file already (stopped before DONE)
+                st.finish()
+
+        def on_record(run, rec):
+            st = by_name[run.name]
+            st.on_episode(rec)
+            if st.left == 0:
+                st.finish()
+
+        run_parallel(tasks, backend, n, on_record, cfg)
+    return [st if isinstance(st, Path) else st.folder for st in states]
 
 
 def parse_seeds(text: Optional[str]) -> Optional[list[int]]:
@@ -274,16 +319,23 @@ def check_episodes(cfg, n: Optional[int]) -> None:
         raise ConfigError(f"--episodes {n}: the protocol of {cfg.id} has {trials} trials (evaluation.trials); pass 1 to {trials}")
 
 
-def reproduce_command(experiment_id, backend_name, checkpoints, seeds, out, train_first, episodes) -> None:
+def reproduce_command(experiment_id, backend_name, checkpoints, seeds, out, train_first, episodes, with_shipped=False,
+                      jobs=None) -> None:
     from actionbench.core.locks import acquire
 
     cfg, cfg_path = load_experiment(experiment_id)
+    if with_shipped and checkpoints == "shipped":
+        raise ConfigError("--with-shipped: give the results folder of your training runs too (--checkpoints DIR); "
+                          "action spaces with no finished run there then use their shipped policy")
+    if with_shipped and cfg.kind != "evaluation":
+        raise ConfigError(f"--with-shipped: {cfg.id} is a {cfg.kind} experiment; only evaluations use policies")
     out = Path(out)
     seed_list = parse_seeds(seeds)
     check_episodes(cfg, episodes)
     lock = acquire(out / cfg.id, "evaluate")  # one reproduce/eval per experiment folder; freed on return  # noqa: F841
     if cfg.kind == "evaluation":
-        _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seed_list, out, train_first, episodes)
+        _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seed_list, out, train_first, episodes, with_shipped,
+                              jobs=jobs)
     elif cfg.kind == "training":
         _reproduce_training(cfg, out, train_first, seed_list)
     elif cfg.kind == "figure":
@@ -324,7 +376,8 @@ def _reproduce_training(cfg, out: Path, train_first: bool, seeds) -> None:
                 run_training(cfg, a.kind, s, out)
 
 
-def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, train_first, n_episodes) -> None:
+def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, train_first, n_episodes, with_shipped=False,
+                          jobs=None) -> None:
     from tqdm import tqdm
 
     from actionbench.plugins.backends.episode_loop import start_poses
@@ -334,7 +387,7 @@ def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, 
     if train_first:
         tcfg = load_experiment(cfg.training)[0]
         _reproduce_training(tcfg, Path(checkpoints), True, seeds)
-    runs, notes = trained_runs(cfg, checkpoints, seeds)
+    runs, notes = trained_runs(cfg, checkpoints, seeds, with_shipped)
     runs += extra_runs(cfg)
     for n in notes:
         click.echo(f"note: {n}", err=True)
@@ -354,11 +407,10 @@ def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, 
     total = len(runs) * len(episodes)
     click.echo(f"{cfg.id}: {len(runs)} policies x {len(episodes)} trials on the {backend.name} backend -> {out / cfg.id}")
     with tqdm(total=total, unit="trial", dynamic_ncols=True) as bar:
-        for run in runs:
-            evaluate_run(cfg, cfg_path, run, backend, out, episodes, bar)
+        evaluate_runs(cfg, cfg_path, runs, backend, out, episodes, bar, jobs=jobs)
 
 
-def eval_command(id_or_file, backend_name, action_space, policy, checkpoint, n_episodes, out, video) -> None:
+def eval_command(id_or_file, backend_name, action_space, policy, checkpoint, n_episodes, out, video, jobs=None) -> None:
     from tqdm import tqdm
 
     from actionbench.plugins.backends.episode_loop import start_poses
@@ -391,7 +443,7 @@ def eval_command(id_or_file, backend_name, action_space, policy, checkpoint, n_e
     backend = backend_for(cfg, backend_name)
     episodes = start_poses(cfg)[: n_episodes or None]
     with tqdm(total=len(episodes), unit="trial") as bar:
-        folder = evaluate_run(cfg, cfg_path, run, backend, Path(out), episodes, bar)
+        folder = evaluate_runs(cfg, cfg_path, [run], backend, Path(out), episodes, bar, jobs=jobs)[0]
     click.echo(f"episodes written to {folder / 'episodes.csv'}")
     if video:
         path = record_episode_video(cfg, run, episodes[0], Path(video))

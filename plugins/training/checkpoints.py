@@ -453,24 +453,31 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
     state = {"key": jax.random.PRNGKey(seed)}
 
     def run(obs: dict, batched: bool):
-        """Actions for one observation (``batched=False``) or N (a leading N axis)."""
+        """Actions for one observation (``batched=False``) or N (a leading N axis).
+        float32 NumPy inputs go to the jitted policy as they are (the same arrays ``jnp.asarray``
+        made of them, without dispatches per step)."""
         arrays = {}
         for k, shape in shapes.items():
             if k not in obs:
                 raise ValueError(f"observation lacks {k!r} (has {sorted(obs)})")
-            v = jnp.asarray(obs[k])
-            if v.dtype == jnp.uint8:
-                v = v.astype(jnp.float32) / 255.0
-            v = v.astype(jnp.float32)
+            v = obs[k]
+            if not (isinstance(v, np.ndarray) and v.dtype == np.float32):
+                v = jnp.asarray(v)
+                if v.dtype == jnp.uint8:
+                    v = v.astype(jnp.float32) / 255.0
+                v = v.astype(jnp.float32)
             if (tuple(v.shape[1:]) if batched else tuple(v.shape)) != shape:
                 want = f"(N, *{shape})" if batched else f"{shape}"
                 raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}, the policy expects {want}")
             arrays[k] = v if batched else v[None]
-        state["key"], key = jax.random.split(state["key"])
+        if deterministic:  # the key is not used: no split per step (the actions are the same)
+            key = state["key"]
+        else:
+            state["key"], key = jax.random.split(state["key"])
         return act(arrays, key)
 
     def fn(obs: dict) -> np.ndarray:
-        return np.asarray(run(obs, False)[0], dtype=np.float32)
+        return np.asarray(run(obs, False), dtype=np.float32)[0]
 
     def batch(obs: dict) -> np.ndarray:
         """(N, A) actions for a batch of N observations (same keys, leading N axis)."""

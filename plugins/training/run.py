@@ -36,7 +36,23 @@ from actionbench.core.provenance import atomic_write_json, atomic_write_text, gi
 from actionbench.core.registry import get_registry
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir
 
+from .interrupt import LAST_CHECKPOINT, WRITE_LOCK, stop_on_signals
 from .rollout import EVAL_DR_OFFSET  # noqa: F401  (public here too: the trainer's held-out worlds)
+
+#: ``actionbench train --smoke``: the overrides of a run that checks a setup end to end in
+#: about a minute on a 2-core laptop CPU (2 worlds, tiny batches, 20 env steps, the step-0
+#: evaluation and one more, 10-step evaluation episodes) and still leaves everything a real
+#: run leaves: checkpoints, ``policy.npz``, ``final_eval.json``, ``manifest.json``, DONE.
+#: The policy it exports has the paper's network and has barely trained; it is for checking
+#: that a new action space trains, exports and evaluates, not for results. ``--num-envs``,
+#: ``--steps`` and ``--set`` given beside ``--smoke`` win over these.
+SMOKE_OVERRIDES: tuple[str, ...] = (
+    "ppo.num_envs=2", "ppo.num_eval_envs=2", "ppo.batch_size=2", "ppo.num_minibatches=1", "ppo.unroll_length=5",
+    "ppo.num_updates_per_batch=1", "ppo.num_evals=2", "ppo.eval_episode_steps=10", "ppo.num_timesteps=20",
+)
+#: where ``train --smoke`` writes when no ``--out`` is given: apart from real results, so a smoke
+#: run (DONE after 20 steps) never stands in for a real run of the same action space and seed
+SMOKE_OUT = Path("results") / "smoke"
 
 _TRAINERS: dict[tuple, Any] = {}
 _MAX_TRAINERS = 1  # each holds its envs (render contexts) and executables on the device
@@ -204,7 +220,7 @@ def run_training(cfg, action_space: str, seed: int, out_root, *, progress: bool 
 
 def run_training_seeds(cfg, action_space: str, seeds: Sequence[int], out_root, *, progress: bool = True, cfg_path=None,
                        stop_after_epochs: Optional[int] = None, deadline: Optional[float] = None,
-                       epoch_estimate_s: Optional[float] = None) -> list[dict]:
+                       epoch_estimate_s: Optional[float] = None, manifest_extra: Optional[dict] = None) -> list[dict]:
     """:func:`run_training` of several seeds of one (experiment, action space) together:
     batched seeds, their worlds in one env (``PPOTrainer(num_seeds=...)``), each seed's
     results folder, checkpoints and records the same as its own run's (so a run started
@@ -212,7 +228,19 @@ def run_training_seeds(cfg, action_space: str, seeds: Sequence[int], out_root, *
     seeds that resume do so together from the newest epoch they all have a checkpoint of
     (a batched run killed between its seeds' checkpoint writes loses at most that epoch
     for the seeds written first); seeds with no checkpoint of it train as a group of
-    their own. Returns one summary per seed, in ``seeds``' order."""
+    their own. Returns one summary per seed, in ``seeds``' order.
+
+    SIGINT (Ctrl-C) and SIGTERM end the process within seconds, the newest checkpoint
+    intact (:mod:`.interrupt`); the same call continues from it. ``manifest_extra``: more
+    keys for each run's ``manifest.json`` (``train --smoke`` records ``preset``)."""
+    with stop_on_signals():
+        return _run_training_seeds(cfg, action_space, seeds, out_root, progress=progress, cfg_path=cfg_path,
+                                   stop_after_epochs=stop_after_epochs, deadline=deadline,
+                                   epoch_estimate_s=epoch_estimate_s, manifest_extra=manifest_extra)
+
+
+def _run_training_seeds(cfg, action_space, seeds, out_root, *, progress, cfg_path, stop_after_epochs, deadline,
+                        epoch_estimate_s, manifest_extra) -> list[dict]:
     from actionbench.plugins.backends.env_spec import find_action_space_params
 
     from .checkpoints import CKPT_DIR, POLICY_FILE, latest_checkpoint, read_meta
@@ -247,7 +275,8 @@ def run_training_seeds(cfg, action_space: str, seeds: Sequence[int], out_root, *
     estimate = epoch_estimate_s
     for group in groups:
         for r in _train_group(cfg, action_space, group, out_root, progress=progress, cfg_path=cfg_path,
-                              stop_after_epochs=stop_after_epochs, deadline=deadline, epoch_estimate_s=estimate):
+                              stop_after_epochs=stop_after_epochs, deadline=deadline, epoch_estimate_s=estimate,
+                              manifest_extra=manifest_extra):
             summaries[r["seed"]] = r
             estimate = r.get("last_epoch_s") or estimate
     return [summaries[s] for s in seeds]
@@ -275,7 +304,12 @@ class _RunRecord:
     """One seed's results folder while it trains: metric rows (``metrics.csv``, TensorBoard),
     manifest, checkpoints, and at the end the exported policy and DONE."""
 
-    def __init__(self, cfg, action_space: str, seed: int, out_root: Path, start, trainer, cfg_path, seed_batch):
+    def __init__(self, cfg, action_space: str, seed: int, out_root: Path, start, trainer, cfg_path, seed_batch,
+                 manifest_extra=None):
+        with WRITE_LOCK:
+            self._init(cfg, action_space, seed, out_root, start, trainer, cfg_path, seed_batch, manifest_extra)
+
+    def _init(self, cfg, action_space, seed, out_root, start, trainer, cfg_path, seed_batch, manifest_extra):
         from .checkpoints import CKPT_DIR, clean_temporaries, load_train_state
 
         self.cfg, self.action_space, self.seed, self.trainer = cfg, action_space, int(seed), trainer
@@ -319,6 +353,9 @@ class _RunRecord:
         }
         if len(seed_batch) > 1:  # trained together with these seeds, their worlds in one env
             self.run_info["seed_batch"] = [int(s) for s in seed_batch]
+        self.run_info.update(manifest_extra or {})
+        if start is not None:
+            LAST_CHECKPOINT["path"] = start
         atomic_write_json(self.run_dir / "manifest.json", manifest(cfg, cfg_path, **self.run_info, status="running"))
         atomic_write_text(self.run_dir / "metrics.csv", metrics_csv(self.rows))
         from tensorboardX import SummaryWriter
@@ -328,6 +365,10 @@ class _RunRecord:
         self.saved = int(self.state.epoch) if start is not None else -1
 
     def log_row(self, row: dict) -> None:
+        with WRITE_LOCK:
+            self._log_row(row)
+
+    def _log_row(self, row: dict) -> None:
         self.rows.append(row)
         atomic_write_text(self.run_dir / "metrics.csv", metrics_csv(self.rows))
         for k, v in row.items():
@@ -342,11 +383,17 @@ class _RunRecord:
         if e == self.saved:
             return
         if force or e % self.cfg.ppo.checkpoint_every == 0 or e >= self.trainer.num_epochs:
-            save_train_state(self.ckpt_dir, self.state, {**self.base_meta, "rows": self.rows, "wall_s": wall_s,
-                                                             "segments": self.segments})
+            with WRITE_LOCK:
+                path = save_train_state(self.ckpt_dir, self.state, {**self.base_meta, "rows": self.rows, "wall_s": wall_s,
+                                                                        "segments": self.segments})
+                LAST_CHECKPOINT["path"] = path
             self.saved = e
 
     def finish(self, wall_s: float, final_eval: dict) -> str:
+        with WRITE_LOCK:
+            return self._finish(wall_s, final_eval)
+
+    def _finish(self, wall_s: float, final_eval: dict) -> str:
         from .checkpoints import POLICY_FILE, export_policy
         from .final_eval import FILE
 
@@ -365,13 +412,13 @@ class _RunRecord:
 
 
 def _train_group(cfg, action_space: str, group, out_root: Path, *, progress, cfg_path, stop_after_epochs, deadline,
-                 epoch_estimate_s) -> list[dict]:
+                 epoch_estimate_s, manifest_extra=None) -> list[dict]:
     """Train seeds that start from the same epoch (:func:`resume_groups`) together."""
     seeds = [s for s, _ in group]
     t_start = time.perf_counter()
     trainer = get_trainer(cfg, action_space, seeds if len(seeds) > 1 else seeds[0])
     t_build = time.perf_counter() - t_start
-    runs = [_RunRecord(cfg, action_space, s, out_root, start, trainer, cfg_path, seeds) for s, start in group]
+    runs = [_RunRecord(cfg, action_space, s, out_root, start, trainer, cfg_path, seeds, manifest_extra) for s, start in group]
     state = trainer.stack_states([r.state for r in runs])
     t_session = time.perf_counter()
 
@@ -471,33 +518,40 @@ def _summary_from_disk(run_dir: Path) -> dict:
     return out
 
 
-def resolve_train_config(id_or_file, num_envs=None, steps=None, overrides=()):
-    """The config ``actionbench train`` runs: ``--num-envs N`` sets ``ppo.num_envs`` and,
-    unless ``--set ppo.num_eval_envs=...`` is given, ``ppo.num_eval_envs`` to N as well
-    (the paper uses equal counts; a 1024-world eval env beside a 4-world training env
-    makes no sense on a small machine); ``--steps`` sets ``ppo.num_timesteps``; ``--set``
-    overrides come last and win. Unknown keys and invalid values raise ConfigError."""
+def resolve_train_config(id_or_file, num_envs=None, steps=None, overrides=(), *, smoke: bool = False,
+                         action_space: Optional[str] = None):
+    """The config ``actionbench train`` runs: ``--smoke`` starts from :data:`SMOKE_OVERRIDES`;
+    ``--num-envs N`` sets ``ppo.num_envs`` and, unless ``--set ppo.num_eval_envs=...`` is
+    given, ``ppo.num_eval_envs`` to N as well (the paper uses equal counts; a 1024-world eval
+    env beside a 4-world training env makes no sense on a small machine); ``--steps`` sets
+    ``ppo.num_timesteps``; ``--set`` overrides come last and win. ``action_space``: a
+    registered action space the experiment does not list is added to it with the defaults
+    of its Params model (before ``--set``, so ``--set action_spaces.NAME.scale=...`` reaches
+    it). Unknown keys and invalid values raise ConfigError."""
     from actionbench.core.experiments import load_experiment
 
     overrides = list(overrides or [])
-    ov: list[str] = []
+    ov: list[str] = list(SMOKE_OVERRIDES) if smoke else []
     if num_envs is not None:
         ov.append(f"ppo.num_envs={int(num_envs)}")
         if not any(o.split("=", 1)[0].strip() == "ppo.num_eval_envs" for o in overrides):
             ov.append(f"ppo.num_eval_envs={int(num_envs)}")
     if steps is not None:
         ov.append(f"ppo.num_timesteps={int(steps)}")
-    return load_experiment(str(id_or_file), ov + overrides)
+    return load_experiment(str(id_or_file), ov + overrides, extra_action_spaces=[action_space] if action_space else ())
 
 
 def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrides,
-                  time_limit_s: Optional[float] = None, batch_seeds: int = 1) -> list[dict]:
+                  time_limit_s: Optional[float] = None, batch_seeds: int = 1, smoke: bool = False) -> list[dict]:
     """``actionbench train``: resolve the config with ``--num-envs``/``--steps``/``--set``,
     then train each (action space, seed) one after another. ``time_limit_s``
     (``--time-limit``): the seconds the whole command may take; each run stops at the
     last epoch boundary that fits (checkpointed), runs not started by then are left for
     the next call of the same command. ``batch_seeds`` (``--batch-seeds K``): train the
-    seeds not yet done K at a time, batched in one env (:func:`run_training_seeds`)."""
+    seeds not yet done K at a time, batched in one env (:func:`run_training_seeds`).
+    ``smoke`` (``--smoke``): :data:`SMOKE_OVERRIDES`, seed 0 unless ``--seed`` is given, and
+    ``out`` :data:`SMOKE_OUT` unless given (``out=None``). ``action_space`` may be any
+    registered action space (:func:`resolve_train_config`)."""
     import click
 
     if time_limit_s is not None and not float(time_limit_s) > 0:
@@ -506,16 +560,32 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
         raise ConfigError(f"--batch-seeds {batch_seeds!r}: must be at least 1")
     deadline = None if time_limit_s is None else time.perf_counter() + float(time_limit_s)
 
+    cfg, path = resolve_train_config(id_or_file, num_envs, steps, overrides, smoke=smoke, action_space=action_space)
+    if cfg.kind == "evaluation":  # its table's policies come from its training experiment (randomized, sim gripper rule)
+        hint = f"actionbench train {cfg.training}" + (f" --action-space {action_space}" if action_space else "") + \
+            (" --smoke" if smoke else "") if cfg.training else None
+        raise ConfigError(f"{path}: kind = 'evaluation': its policies are trained by its training experiment "
+                          f"({cfg.training or 'none named'}), not by it" + (f"; run `{hint}`" if hint else ""))
+    if out is None:
+        out = SMOKE_OUT if smoke else Path("results")
     configure_jax()  # persistent compilation cache only where $ACTIONBENCH_JAX_CACHE is set
-    cfg, path = resolve_train_config(id_or_file, num_envs, steps, overrides)
     names = [a.kind for a in cfg.action_spaces]
-    if action_space and action_space not in names:
-        raise ConfigError(f"--action-space {action_space!r}: not one of experiment {cfg.id!r}'s action spaces ({', '.join(names)})")
     spaces = [action_space] if action_space else names
-    seed_list = [int(s) for s in seeds] if seeds else list(cfg.seeds)
+    seed_list = [int(s) for s in seeds] if seeds else ([0] if smoke else list(cfg.seeds))
+    extra = {"preset": "smoke", "preset_overrides": list(SMOKE_OVERRIDES)} if smoke else None
+    if smoke:
+        click.echo(f"smoke run ({' '.join(SMOKE_OVERRIDES)}) -> {Path(out) / cfg.id}; not for results", err=True)
     from actionbench.core.locks import acquire_all, train_keys
 
-    locks = acquire_all(Path(out) / cfg.id, train_keys(spaces, seed_list))  # one writer per run folder; freed on return  # noqa: F841
+    # one writer per run folder; freed when this returns (explicitly: a frame kept alive by a traceback or the
+    # compiler must not keep another command in this process, a test say, off these runs)
+    with acquire_all(Path(out) / cfg.id, train_keys(spaces, seed_list)):
+        return _train_spaces(cfg, path, spaces, seed_list, out, deadline, time_limit_s, batch_seeds, extra)
+
+
+def _train_spaces(cfg, path, spaces, seed_list, out, deadline, time_limit_s, batch_seeds, extra) -> list[dict]:
+    import click
+
     results = []
     epoch_s = None  # the last epoch's duration, the next run's estimate (same experiment, similar cost)
     for a in spaces:
@@ -532,7 +602,7 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
                                     "stopped": "time_limit", "not_started": True})
                 continue
             rs = run_training_seeds(cfg, a, chunk, Path(out), progress=True, cfg_path=path, deadline=deadline,
-                                    epoch_estimate_s=epoch_s)
+                                    epoch_estimate_s=epoch_s, manifest_extra=extra)
             for r in rs:
                 s = r["seed"]
                 epoch_s = r.get("last_epoch_s") or epoch_s
