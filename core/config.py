@@ -548,7 +548,8 @@ def resolve_extends(data: dict[str, Any], source: str, reg: Registry | None = No
     must give its own ``id``. The result records ``extends`` and ``extends_hash`` (the
     base's config hash); an ``extends_hash`` written in the file must equal it.
     """
-    if not isinstance(data, dict) or "extends" not in data:
+    # a resolved config's own dump (a worker process, a manifest) has extends = None: nothing to resolve
+    if not isinstance(data, dict) or data.get("extends") is None:
         if isinstance(data, dict) and ADD_ACTION_SPACES in data:
             raise ConfigError(f"{source}: {ADD_ACTION_SPACES}: only allowed in a file that extends another "
                               f"(set extends = \"<experiment ID or file>\"), or list them in action_spaces")

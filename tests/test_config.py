@@ -338,3 +338,15 @@ def test_extra_action_space_gets_its_params_defaults():
 def test_cli_validate_takes_ids():
     r = run_cli("validate", "table-real-pick")
     assert r.returncode == 0 and "valid (id table-real-pick, hash f6907d3dc399)" in r.stdout
+
+
+@pytest.mark.parametrize("exp", ["fig-pick-sim", "fig-push-sim", "table-real-pick", "table-real-push"])
+def test_a_resolved_configs_dump_validates_again_with_the_same_hash(exp):
+    """What a manifest or a sweep worker holds (``model_dump(mode="json")``, with
+    ``extends = None``) validates under the strict rules as the same config."""
+    from actionbench.core.config import config_hash, validate_dict
+    from actionbench.core.experiments import load_experiment
+
+    cfg, _ = load_experiment(exp)
+    again = validate_dict(cfg.model_dump(mode="json"), f"{exp} (dump)")
+    assert config_hash(again) == config_hash(cfg)

@@ -69,14 +69,14 @@ def render_tables(cfg, summaries: list[dict], out: Path, *, measured_on: str | N
 
 
 def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, seed: int | None,
-                       worlds: int | None, out: Path, summaries_file: Path | None = None) -> list[dict]:
+                       worlds: int | None, out: Path, summaries_file: Path | None = None, overrides=()) -> list[dict]:
     import click
 
     from actionbench.core.experiments import load_experiment
     from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
     from actionbench.plugins.training.final_eval import evaluate_policy_file
 
-    cfg, _ = load_experiment(experiment_id)
+    cfg, _ = load_experiment(experiment_id, list(overrides))
     if summaries_file is not None:  # tables again from a final-eval.json measured elsewhere (a GPU host)
         try:
             summaries = json.loads(Path(summaries_file).read_text())
