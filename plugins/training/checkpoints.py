@@ -412,6 +412,33 @@ def _load_policy_arrays(src: Path):
     return params, np.asarray(mean, np.float32), np.asarray(std, np.float32), meta
 
 
+def load_policy_params(src: Path):
+    """(networks, normalizer state, float32 policy parameters, meta) of an exported policy
+    or a training checkpoint ``src`` (a resolved file): what a brax inference function is
+    made from (``ppo_networks.make_inference_fn(networks)((normalizer, params))``)."""
+    import jax
+    import jax.numpy as jnp
+    from brax.training import types
+    from brax.training.acme import running_statistics
+
+    from .ppo import make_networks
+
+    flat, mean, std, meta = _load_policy_arrays(src)
+    netcfg = meta["network"]
+    try:
+        net = make_networks(netcfg)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{src}: its network description (meta 'network') is not one actionbench builds: "
+                              f"{type(exc).__name__}: {exc}") from None
+    params = _unflatten_like(net.policy_network.init(jax.random.PRNGKey(0)), flat, src, "policy", cast=np.float32)
+    key_name = netcfg.get("policy_obs_key", "_prop")
+    norm = running_statistics.RunningStatisticsState(
+        mean={key_name: jnp.asarray(mean)}, std={key_name: jnp.asarray(std)},
+        count=types.UInt64(hi=0, lo=0), summed_variance={key_name: jnp.zeros_like(jnp.asarray(mean))},
+    )
+    return net, norm, params, meta
+
+
 def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Callable[[dict], np.ndarray]:
     """``fn(obs) -> action`` for one unbatched NumPy observation
     ``{"pixels/view_0": (H, W, 3) float32 in [0, 1] (uint8 is scaled), "_prop": (P,)}``,
@@ -424,28 +451,11 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
             "shipped policies are at actionbench.plugins.training.checkpoints.shipped_policy_path(task, action_space)"
         )
     import jax
-    import jax.numpy as jnp
-    from brax.training import types
-    from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from .ppo import make_networks
-
     src = resolve_source(path)
-    flat, mean, std, meta = _load_policy_arrays(src)
+    net, norm, params, meta = load_policy_params(src)
     netcfg = meta["network"]
-    try:
-        net = make_networks(netcfg)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CheckpointError(f"{src}: its network description (meta 'network') is not one actionbench builds: "
-                              f"{type(exc).__name__}: {exc}") from None
-    template = net.policy_network.init(jax.random.PRNGKey(0))
-    params = _unflatten_like(template, flat, src, "policy", cast=np.float32)
-    key_name = netcfg.get("policy_obs_key", "_prop")
-    norm = running_statistics.RunningStatisticsState(
-        mean={key_name: jnp.asarray(mean)}, std={key_name: jnp.asarray(std)},
-        count=types.UInt64(hi=0, lo=0), summed_variance={key_name: jnp.zeros_like(jnp.asarray(mean))},
-    )
     make_policy = ppo_networks.make_inference_fn(net)
     policy = make_policy((norm, params), deterministic=deterministic)
     act = jax.jit(lambda obs, k: policy(obs, k)[0])

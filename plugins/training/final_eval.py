@@ -116,38 +116,22 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
     ``action_space`` with ``seed``: the worlds and keys its training run's final
     evaluation would use (float16 exported weights run in float32)."""
     import jax
-    import jax.numpy as jnp
-    from brax.training import types
-    from brax.training.acme import running_statistics
     from brax.training.agents.ppo import networks as ppo_networks
 
-    from actionbench.core.errors import ActionbenchError
     from actionbench.plugins.backends.env_spec import make_env_spec
     from actionbench.plugins.backends.mjx_env import MJXEnv
     from actionbench.plugins.randomizers.model_dr import dr_key
 
-    from .checkpoints import _load_policy_arrays, _unflatten_like, check_policy_fits
-    from .ppo import make_networks, seed_keys
+    from .checkpoints import check_policy_fits, load_policy_params
+    from .ppo import seed_keys
     from .rollout import EVAL_DR_OFFSET, first_episode_unroll
 
     src = check_policy_fits(path, cfg, action_space)  # task, action space, shapes: before any env is built
-    flat, mean, std, meta = _load_policy_arrays(src)
+    net, norm, params, meta = load_policy_params(src)
     source = meta.get("source") or {}
     n = int(num_worlds or cfg.ppo.num_eval_envs)
     spec = make_env_spec(cfg, action_space).for_evaluation()
     env = MJXEnv(spec, n, dr_key=dr_key(int(seed) + EVAL_DR_OFFSET))
-    netcfg = meta["network"]
-    want_obs = {k: tuple(v) for k, v in netcfg["observation_size"].items()}
-    have_obs = {k: tuple(v) for k, v in env.observation_size.items()}
-    if want_obs != have_obs or int(netcfg["action_size"]) != env.action_size:
-        raise ActionbenchError(f"{src}: the policy takes {want_obs} and gives {netcfg['action_size']} actions; "
-                               f"{cfg.id} {action_space} has {have_obs} and {env.action_size}")
-    net = make_networks(netcfg)
-    params = _unflatten_like(net.policy_network.init(jax.random.PRNGKey(0)), flat, src, "policy", cast=np.float32)
-    key_name = netcfg.get("policy_obs_key", "_prop")
-    norm = running_statistics.RunningStatisticsState(
-        mean={key_name: jnp.asarray(mean)}, std={key_name: jnp.asarray(std)},
-        count=types.UInt64(hi=0, lo=0), summed_variance={key_name: jnp.zeros_like(jnp.asarray(mean))})
     unroll = jax.jit(first_episode_unroll(env, ppo_networks.make_inference_fn(net), n, cfg.ppo.eval_episode_steps))
     eval_key = seed_keys(int(seed))[3]
     accs = [jax.device_get(unroll(norm, params, jax.random.fold_in(eval_key, i), env.model_fields))
