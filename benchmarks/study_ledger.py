@@ -137,7 +137,7 @@ def study_page(table: list[dict], t: dict) -> str:
     lines.append("")
     if h100:
         rate = sorted(h100)[len(h100) // 2]
-        total = (len(STUDY) * len(SPACES) * len(SEEDS)) and sum(STUDY[e] * len(SPACES) * len(SEEDS) for e in STUDY)
+        total = sum(STUDY.values()) * len(SPACES) * len(SEEDS)  # env steps of the whole study
         lines.append(f"At the median batched H100 rate of the ledger ({rate:,.0f} env steps/s, training wall time "
                      f"including evaluations) the whole study is {total / rate / 3600:.1f} H100-hours (goal: 4).")
     else:
