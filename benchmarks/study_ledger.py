@@ -80,7 +80,8 @@ def totals(table: list[dict]) -> dict:
 INTRO = """# The ten-seed study
 
 The paper trains 10 seeds per (task, action space) at 1024 envs with its PPO
-hyper-parameters: pick for 15M env steps, push for 20M, 80 runs, about 1.33 B env steps.
+hyper-parameters: pick for 15M env steps, push for 20M: 80 runs, 1.41 B env steps at the
+paper's lengths rounded to whole epochs (15.11M, 20.09M).
 actionbench trains them with the exact encoder rewrites (`ppo.conv1_space_to_depth=true`,
 `ppo.encoder_fusion=block_diagonal`: the paper's function, each run's manifest records
 them under `network`) and several seeds batched in one process (`--batch-seeds K`), never
