@@ -451,6 +451,7 @@ def load_inference_fn(path, deterministic: bool = True, *, seed: int = 0) -> Cal
             "shipped policies are at actionbench.plugins.training.checkpoints.shipped_policy_path(task, action_space)"
         )
     import jax
+    import jax.numpy as jnp
     from brax.training.agents.ppo import networks as ppo_networks
 
     src = resolve_source(path)
