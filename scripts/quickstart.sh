@@ -12,7 +12,6 @@ export MUJOCO_GL=${MUJOCO_GL:-egl}
 bash scripts/system_deps.sh
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --upgrade pip setuptools wheel 2>&1 | grep -v "^WARNING: Location" || true
-# a regular install: the package as a user gets it (an editable one makes setuptools print
-# its editable-mode notice, build noise on the first screen)
+# a regular install: the package as a user gets it from a wheel
 "$VENV/bin/python" -m pip install -q . 2>&1 | grep -v "^WARNING: Location" || true
 exec "$VENV/bin/actionbench" reproduce table-real-pick "$@"
