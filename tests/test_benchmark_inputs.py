@@ -259,3 +259,28 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
     assert v["batch_env_steps_per_s"] == round(4 * 15_114_240 / 900.0)
     page = ledger.study_page(table, t)
     assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "75 left" in page
+
+
+def test_twin_profile_parts_are_exclusive(monkeypatch):
+    """A timed call inside another (a frame a policy call renders) counts for its own part only,
+    so the parts of ``benchmarks/probes/twin_profile.py``'s table add up to the wall time."""
+    prof = _load("twin_profile", "benchmarks/probes")
+    clock = [0.0]  # a clock that moves only when the loop below "works"
+    monkeypatch.setattr(prof.time, "perf_counter", lambda: clock[0])
+
+    class Loop:
+        def render(self):
+            clock[0] += 20.0
+
+        def act(self):
+            self.render()
+            clock[0] += 10.0
+
+    loop = Loop()
+    timers = prof.PartTimers()
+    timers.wrap(loop, "render", "render")
+    timers.wrap(loop, "act", "policy")
+    loop.act()
+    loop.render()
+    assert timers.calls == {"render": 2, "policy": 1}
+    assert timers.seconds == {"render": 40.0, "policy": 10.0}  # not 30: the render inside act is render's
