@@ -10,6 +10,10 @@
 # Usage (from .ci/run):
 #   export ACTIONBENCH_FRANKA_SIM_PY="$(.ci/franka_sim.sh)"
 #
+# The tests run the server with its motion-limit enforcement on (a violation aborts the
+# motion with a reflex, as on a real robot); scripts/test.sh exports
+# ACTIONBENCH_FRANKA_SIM_STRICT=1 unless it is set, and 0 only logs violations.
+#
 # Idempotent: a second run only checks the stamp file and an import (well under a
 # second). Set FRANKA_SIM_BASE_PYTHON to choose the interpreter the venv is made from
 # (default: python3.11, else python3). Progress goes to stderr; stdout is only the path.

@@ -21,6 +21,9 @@ bash scripts/system_deps.sh
 "$VENV/bin/python" -m pip install -q -e ".[dev,ray,real]" 2>&1 | grep -v "^WARNING: Location" || true
 "$VENV/bin/python" -c "import actionbench.core, jax, mujoco.mjx, brax" 
 
+# franka-sim aborts a motion that breaks the robot's limits with a reflex, as a real
+# robot does (ACTIONBENCH_FRANKA_SIM_STRICT=0 only logs the violations).
+export ACTIONBENCH_FRANKA_SIM_STRICT=${ACTIONBENCH_FRANKA_SIM_STRICT:-1}
 if [ -f .ci/franka_sim.sh ]; then
   if FS_PY=$(bash .ci/franka_sim.sh); then
     export ACTIONBENCH_FRANKA_SIM_PY="$FS_PY"

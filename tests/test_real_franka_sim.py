@@ -18,6 +18,7 @@ everywhere; the ``franka_sim`` ones skip cleanly when the server environment is 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -36,11 +37,14 @@ from actionbench.tasks.panda.kinematics import forward_kinematics
 HOME = np.array([-0.01267, 0.23113, 0.01397, -2.11848, -0.00838, 2.33091, 0.80890])
 REPO = Path(__file__).resolve().parents[1]
 SIM_PY = os.environ.get("ACTIONBENCH_FRANKA_SIM_PY")
-#: Make the server abort motions that break the FCI's limits (as the robot does). Off by
-#: default: without a real-time kernel, on a loaded CI machine, the client misses 1 kHz
-#: cycles and the server then sees discontinuities the robot would also reject; the
-#: violations are logged either way and reported by test_motion_limit_report.
-STRICT = os.environ.get("ACTIONBENCH_FRANKA_SIM_STRICT") == "1"
+#: The server aborts a motion that breaks the FCI's limits with a reflex, as the robot
+#: does (on by default, as in CI; ``ACTIONBENCH_FRANKA_SIM_STRICT=0`` only logs them).
+#: test_motion_limit_report prints what the server logged and how close the commands came.
+STRICT = os.environ.get("ACTIONBENCH_FRANKA_SIM_STRICT", "1") != "0"
+#: Reflexes found (and cleared) between tests: a test that ends in one would otherwise
+#: leave the arm in Reflex mode and fail every later test; test_motion_limit_report fails
+#: on any.
+REFLEXES: list[str] = []
 
 
 # --------------------------------------------------------------------------- fake driver
@@ -173,22 +177,38 @@ def test_safety_layer_sets_thresholds_and_speed_through_the_robot_io():
     layer.close()
 
 
-def test_pacing_holds_25_hz_and_resyncs_after_an_overrun():
+def test_pacing_holds_25_hz_and_resyncs_after_an_overrun(monkeypatch):
+    """The 25 Hz grid on a clock that moves only by the loop's work and the pacer's sleeps
+    (``franky_io``'s ``time``), so the test judges the pacing rule, not the CPU's load."""
+    from types import SimpleNamespace
+
+    from actionbench.plugins.backends.real import franky_io
+
+    clock = [100.0]
+
+    def sleep(s):
+        assert s > 0
+        clock[0] += s
+
+    monkeypatch.setattr(franky_io, "time", SimpleNamespace(monotonic=lambda: clock[0], sleep=sleep))
     io = FrankyRobotIO(FakeDriver(), None, ctrl_dt=0.04)
     io.wait_for_next_cycle()
-    t0 = time.monotonic()
+    t0 = clock[0]
     for _ in range(10):
-        time.sleep(0.01)  # work inside the cycle
+        clock[0] += 0.01  # work inside the cycle
         io.wait_for_next_cycle()
-    assert 0.40 - 0.005 <= time.monotonic() - t0 <= 0.40 + 0.03
-    assert io.overruns <= 2  # a loaded CI machine may make a tick late now and then
-    n0 = io.overruns
-    time.sleep(0.1)  # a stall longer than one period
+    assert clock[0] - t0 == pytest.approx(0.40) and io.overruns == 0
+    clock[0] += 0.05  # a tick 10 ms late (less than a period): counted, the grid kept
     io.wait_for_next_cycle()
-    assert io.overruns == n0 + 1
-    t1 = time.monotonic()
-    io.wait_for_next_cycle()  # the grid restarted: one full period, no catch-up burst
-    assert 0.035 <= time.monotonic() - t1 <= 0.07
+    assert io.overruns == 1 and io._last_overrun == pytest.approx(0.01)
+    io.wait_for_next_cycle()  # the next tick is on the old grid: 30 ms of sleep, no drift
+    assert clock[0] - t0 == pytest.approx(0.40 + 0.05 + 0.03)
+    clock[0] += 0.1  # a stall longer than one period
+    io.wait_for_next_cycle()
+    assert io.overruns == 2
+    t1 = clock[0]
+    io.wait_for_next_cycle()  # the grid restarted from the late tick: one full period, no catch-up burst
+    assert clock[0] - t1 == pytest.approx(0.04) and io.overruns == 2
 
 
 def test_camera_frames_reach_the_measurement():
@@ -210,6 +230,26 @@ def test_camera_frames_reach_the_measurement():
     io.close()
 
 
+def test_planner_limits_keep_motion_switches_inside_the_margin():
+    """The readings franky's motion switches add (planner_limits' docstring, measured on
+    franka-sim) stay within dynamics_margin of the robot's limits, for both robots."""
+    from actionbench.plugins.backends.real.driver import JOINT_DYNAMICS_LIMITS, planner_limits
+
+    for robot, table in JOINT_DYNAMICS_LIMITS.items():
+        for margin in (0.9, 0.5, 1.0):
+            p = planner_limits(robot, margin)
+            a, j = p["acceleration"], p["jerk"]
+            np.testing.assert_allclose(p["velocity"], margin * table["velocity"])
+            dt = 1e-3
+            assert np.all(a / (2 * dt) + j / 6 <= margin * table["jerk"] + 1e-9), robot  # a position target replacing a motion
+            assert np.all(7 * j / 6 <= margin * table["jerk"]), robot  # a position loop's first two commands
+            assert np.all(3 * j / 2 <= margin * table["jerk"]), robot  # a velocity loop's first two commands
+            assert np.all(a + j * dt / 2 <= margin * table["acceleration"] + 1e-9), robot  # a velocity target replacing a motion
+    with pytest.raises(ValueError, match="lowpass_cutoff_hz"):
+        FrankyDriver("127.0.0.1", lowpass_cutoff_hz=2000.0)
+    assert FrankyDriver("127.0.0.1").lowpass_cutoff_hz == 1000.0  # libfranka's command filter off
+
+
 def test_driver_argument_checks_and_missing_connection():
     with pytest.raises(ValueError):
         FrankyDriver("127.0.0.1", relative_dynamics_factor=0.0)
@@ -228,6 +268,15 @@ LAUNCHER = r'''
 the process argv[2] (the test run), however that one ends."""
 import logging, os, socket as _socket, sys, threading, time, types
 host, parent, strict = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1"
+# The stand-in robot runs ahead of the test process in the scheduler, as a real Panda's
+# Control box (its own computer) is never late for its 1 kHz cycle: without it, a busy CPU
+# delays franka-sim's threads and the server judges a command a cycle late. nice -10 where
+# permitted (root or CAP_SYS_NICE), else the default priority; CFS weights, not real-time
+# scheduling, so a physics thread that cannot keep up never starves the machine.
+try:
+    os.nice(-10)
+except OSError:
+    pass
 logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
@@ -250,6 +299,61 @@ def _socket_factory(family=_socket.AF_INET, type=_socket.SOCK_STREAM, *args, **k
     return s
 
 
+def _watch_commands():
+    """Log how close the commanded stream comes to the limits the server judges it by,
+    and every cycle the client missed (the server extrapolates those). Read-only: it
+    recomputes the checker's own backward differences (franka-sim's private API, pinned
+    by .ci/franka_sim.sh) and leaves its verdicts alone."""
+    log = logging.getLogger("command_peaks")
+    try:
+        from franka_sim.limits import checker, tables
+        from franka_sim.server.motion_session import MotionSessionMixin
+
+        check_position, check_velocity = checker.MotionLimitChecker._check_position, checker.MotionLimitChecker._check_velocity
+        extrapolate = MotionSessionMixin._extrapolate_missed_cycle
+    except (ImportError, AttributeError) as exc:
+        log.warning("command peaks: not available for this franka-sim (%s)", exc)
+        return
+    peaks = {}
+
+    def note(name, values, limits):  # logs a new peak once it is 0.005 above the last one logged
+        ratios = [abs(v) / lim if lim > 0 else 0.0 for v, lim in zip(values, limits)]
+        k = max(range(7), key=ratios.__getitem__)
+        if ratios[k] >= peaks.get(name, 0.0) + 0.005:
+            peaks[name] = ratios[k]
+            log.info("command peak: %s %.4f of its limit (joint %d)", name, ratios[k], k + 1)
+
+    def envelope(self, velocity):
+        up = tables.upper_joint_velocity_limits(self._joint_positions)
+        lo = tables.lower_joint_velocity_limits(self._joint_positions)
+        return [u if v >= 0 else -l for v, u, l in zip(velocity, up, lo)]
+
+    def position(self, command, cycles):
+        if self._active and not self._first_command:
+            v, a, j = self._joint.derivatives(command["q_c"], cycles)
+            note("position-interface velocity", v, envelope(self, v))
+            note("position-interface acceleration", a, tables.MAX_JOINT_ACCELERATION)
+            note("position-interface jerk", j, tables.MAX_JOINT_JERK)
+        return check_position(self, command, cycles)
+
+    def velocity(self, command, cycles):
+        if self._active and not self._first_command:
+            a, j, _ = self._joint.derivatives(command["dq_c"], cycles)
+            note("velocity-interface velocity", command["dq_c"], envelope(self, command["dq_c"]))
+            note("velocity-interface acceleration", a, tables.MAX_JOINT_ACCELERATION)
+            note("velocity-interface jerk", j, tables.MAX_JOINT_JERK)
+        return check_velocity(self, command, cycles)
+
+    def missed(self, closed_id):
+        log.info("command missed: the client did not answer state %d; the server extrapolates the cycle", closed_id)
+        return extrapolate(self, closed_id)
+
+    checker.MotionLimitChecker._check_position = position
+    checker.MotionLimitChecker._check_velocity = velocity
+    MotionSessionMixin._extrapolate_missed_cycle = missed
+
+
+_watch_commands()
 shim = types.SimpleNamespace(**{n: getattr(_socket, n) for n in dir(_socket) if not n.startswith("__")})
 shim.socket = _socket_factory
 import franka_sim.server.state_stream as state_stream
@@ -385,7 +489,17 @@ def _settle(io, timeout=5.0, stall_s=60.0):
 
 
 def _home(io):
-    io.driver.stop(wait=True)
+    # A test that ended in a reflex leaves the arm in Reflex mode; clear it here (as the
+    # operator would, between trials) so later tests still test something, and record it
+    # so test_motion_limit_report fails: the reflex is reported, not hidden.
+    try:
+        io.driver.stop(wait=True)
+    except DriverError as exc:
+        REFLEXES.append(f"stop before homing: {exc}")
+    st = io.driver.read_state()
+    if st.error or "Reflex" in st.extra["robot_mode"]:
+        REFLEXES.append(f"{st.extra['robot_mode']}: {st.error}")
+        io.recover()
     io.move_to_joints(HOME, duration=0.5)
     _settle(io)
     m = io.read()
@@ -669,20 +783,6 @@ def test_impedance_mode_tracks_position_targets(sim_io):
 
 
 @pytest.mark.franka_sim
-def test_motion_limit_report(franka_sim, capsys):
-    """Runs last: the server's own limit checker over everything the tests commanded."""
-    log_lines = franka_sim["log"].read_text().splitlines()
-    lines = [line for line in log_lines if "motion limit violated" in line]
-    lost = [line for line in log_lines if "lost" in line.lower() and "cycle" in line.lower()]
-    with capsys.disabled():
-        print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}); {len(lost)} lost-cycle line(s)")
-        for line in lines[:10]:
-            print("  ", line.split("motion limit violated: ")[-1])
-    if STRICT:
-        assert not lines
-
-
-@pytest.mark.franka_sim
 def test_robot_side_velocity_hold_stops_motion_within_100ms(sim_io, capsys):
     """The first line of the stale-command defence: every velocity target is a franky
     motion with a duration (``velocity_hold_s``, default 0.05 s = one 40 ms control period
@@ -727,3 +827,27 @@ def test_robot_side_velocity_hold_stops_motion_within_100ms(sim_io, capsys):
     finally:
         layer.close(close_inner=False)
         driver.stop(wait=True)
+
+
+@pytest.mark.franka_sim
+def test_motion_limit_report(franka_sim, capsys):
+    """Runs last: the server's own limit checker over everything the tests
+    commanded, the closest the commands came to each limit, and the cycles the client
+    missed (franky's control thread has no real-time kernel here)."""
+    log_lines = franka_sim["log"].read_text().splitlines()
+    lines = [line for line in log_lines if "motion limit violated" in line]
+    missed = [line for line in log_lines if "command missed:" in line]
+    peaks = {}  # the last (largest) peak logged per quantity
+    for line in log_lines:
+        m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
+        if m:
+            peaks[m.group(1)] = m.group(2)
+    with capsys.disabled():
+        print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}); {len(missed)} missed cycle(s); {len(REFLEXES)} reflex(es) cleared between tests")
+        for line in lines[:10]:
+            print("  ", line.split("motion limit violated: ")[-1])
+        for name, peak in peaks.items():
+            print(f"   closest: {name} at {peak}")
+    assert not REFLEXES, REFLEXES
+    if STRICT:
+        assert not lines

@@ -26,7 +26,9 @@ Units: m, rad, s.
 from __future__ import annotations
 
 import abc
+import contextlib
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -50,6 +52,7 @@ __all__ = [
     "PANDA_QDD_MAX",
     "PANDA_QDDD_MAX",
     "JOINT_DYNAMICS_LIMITS",
+    "planner_limits",
 ]
 
 PANDA_Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
@@ -71,6 +74,51 @@ JOINT_DYNAMICS_LIMITS = {
         "jerk": np.full(7, 5000.0),
     },
 }
+
+
+def planner_limits(joint_limits: str, margin: float) -> dict[str, np.ndarray]:
+    """The velocity/acceleration/jerk limits franky's Ruckig is given, per joint.
+
+    Every streamed target is a new franky motion that replaces the running one, and the
+    robot differences the command stream across that switch. The switches add to what
+    Ruckig plans (``a``, ``j``: the planner's acceleration and jerk limits; backward
+    differences over the 1 ms cycle ``dt``, as the robot takes them; measured on
+    franka-sim, docs/real-robot.md):
+
+    * a position target replacing a motion: franky restarts Ruckig from the robot's
+      ``dq_d``, a backward difference that lags the motion's velocity by ``a dt / 2``,
+      so the commanded acceleration drops by about half in one cycle: a jerk of up to
+      ``a / (2 dt) + j / 6`` (5000 rad/s^3 at a = 9, j = 3000: the FR3's limit);
+    * the first command of a control loop: franky already sends the first Ruckig step;
+      franka-sim (and possibly the robot) takes it as a standstill, so the second step
+      reads ``7 j / 6`` (position) or ``3 j / 2`` (velocity interface, where Ruckig's
+      acceleration is the joint jerk), and a velocity switch adds ``j dt / 2`` to the
+      joint acceleration;
+    * a cycle the robot had to extrapolate (a command that came late) leaves the
+      reference off the client's plan by about ``j dt^2``, which libfranka's rate limiter
+      then corrects against; a small ``j`` keeps that correction inside the limits (on an
+      overloaded 2-core machine, ``j`` at 0.45 of the limit tripped a reflex after such a
+      cycle in each of three suite runs, at 0.225 in none of three).
+
+    Franka's jerk limits are 500 1/s times its acceleration limits on every joint (Panda
+    and FR3), so with ``f_a``, ``f_j`` the fractions of the robot's limits given to the
+    planner the four readings above are ``f_a + f_j / 6``, ``7 f_j / 6``, ``3 f_j / 2``
+    and ``f_a + f_j / 4`` of the robot's limits. ``f_a = 7 margin / 8`` and
+    ``f_j = margin / 4`` keep each at most ``margin`` (0.83, 0.26, 0.34 and 0.84 of the
+    limits at the default 0.9); velocities get ``margin`` itself. Ruckig then needs 7 ms
+    instead of 2 to reach full acceleration, a small part of a 40 ms control period.
+    """
+    table = JOINT_DYNAMICS_LIMITS[joint_limits]
+    return {
+        "velocity": margin * table["velocity"],
+        "acceleration": 0.875 * margin * table["acceleration"],
+        "jerk": 0.25 * margin * table["jerk"],
+    }
+
+
+#: libfranka's ``kMaxCutoffFrequency``: a low-pass cutoff at or above it switches the
+#: command filter off (``ControlLoop::convertMotion`` filters only below it).
+LOWPASS_OFF_HZ = 1000.0
 
 
 class DriverError(ActionbenchError):
@@ -214,6 +262,18 @@ def _franky():
     return franky
 
 
+def _thread_scheduling() -> tuple[int, int] | None:
+    """(policy, priority) of the calling thread, or None where the OS has no such call."""
+    try:
+        return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    except (AttributeError, OSError):
+        return None
+
+
+def _set_thread_scheduling(sched: tuple[int, int]) -> None:
+    os.sched_setscheduler(0, sched[0], os.sched_param(sched[1]))
+
+
 def _errors_text(errors) -> str | None:
     """The names of the set flags of a franky ``Errors`` object, or None if none are set."""
     if errors is None:
@@ -240,13 +300,24 @@ class FrankyDriver(ArmDriver):
       velocity_hold_s: how long one velocity target is held if no new one arrives.
       realtime: require a PREEMPT_RT kernel (``RealtimeConfig.Enforce``); off for
         franka-sim and desktops, on for the robot PC.
-      joint_limits: ``"panda"`` or ``"fr3"``: the limit table franky plans within
-        (:data:`JOINT_DYNAMICS_LIMITS`), times ``dynamics_margin``.
-      dynamics_margin: fraction (0, 1] of those limits given to franky, so a planned
-        trajectory never sits exactly on the robot's reflex thresholds.
+      joint_limits: ``"panda"`` or ``"fr3"``: the robot's limit table
+        (:data:`JOINT_DYNAMICS_LIMITS`); franky plans within :func:`planner_limits` of it.
+      dynamics_margin: fraction (0, 1] of the robot's limits that the commanded stream may
+        reach, motion switches included (:func:`planner_limits`), so a command never sits
+        on the robot's reflex thresholds.
       limit_rate: libfranka's rate limiter on every streamed command (libfranka's own
         default, off in franky): it clamps the commanded derivatives to the robot's
         limits before they reach the robot.
+      lowpass_cutoff_hz: libfranka's first-order low-pass filter on the commanded signal
+        (franky's and libfranka's default is 100 Hz); 1000 (libfranka's
+        ``kMaxCutoffFrequency``, the default here) switches it off. Why off: franky's
+        Ruckig output is already jerk-limited, and the filter makes the command the robot
+        receives lag it (velocity by about ``a * 1.6 ms`` at 100 Hz). Each streamed target
+        is a new franky motion, whose Ruckig restarts from franky's own last (unfiltered)
+        position but the robot's (filtered) velocity and acceleration; the filter turns
+        that mismatch into a one-cycle acceleration step of about ``0.6 * a`` [rad/s^2]
+        per ms, a jerk of ~5500 rad/s^3 at a = 9 rad/s^2, above the FR3's 5000 however
+        far inside its limits Ruckig plans (measured on franka-sim, docs/real-robot.md).
       with_gripper: connect to the Franka Hand (port 1338).
       gripper_poll_s: the gripper's state is read by a background thread (one libfranka
         read blocks ~16 ms for the next state datagram), so :meth:`read_state` never waits
@@ -265,6 +336,7 @@ class FrankyDriver(ArmDriver):
         joint_limits: Literal["panda", "fr3"] = "panda",
         dynamics_margin: float = 0.9,
         limit_rate: bool = True,
+        lowpass_cutoff_hz: float = LOWPASS_OFF_HZ,
     ):
         if not 0.0 < relative_dynamics_factor <= 1.0:
             raise ValueError(f"relative_dynamics_factor must be in (0, 1], got {relative_dynamics_factor}")
@@ -276,10 +348,13 @@ class FrankyDriver(ArmDriver):
             raise ValueError(f"joint_limits must be one of {sorted(JOINT_DYNAMICS_LIMITS)}, got {joint_limits!r}")
         if not 0.0 < dynamics_margin <= 1.0:
             raise ValueError(f"dynamics_margin must be in (0, 1], got {dynamics_margin}")
+        if not 0.0 < lowpass_cutoff_hz <= LOWPASS_OFF_HZ:
+            raise ValueError(f"lowpass_cutoff_hz must be in (0, {LOWPASS_OFF_HZ:g}], got {lowpass_cutoff_hz}")
         self.host = host
         self.joint_limits = joint_limits
         self.dynamics_margin = float(dynamics_margin)
         self.limit_rate = bool(limit_rate)
+        self.lowpass_cutoff_hz = float(lowpass_cutoff_hz)
         self.relative_dynamics_factor = float(relative_dynamics_factor)
         self.position_mode = position_mode
         self.velocity_hold_s = float(velocity_hold_s)
@@ -296,12 +371,14 @@ class FrankyDriver(ArmDriver):
         self._gripper_lock = threading.Lock()
         self._gripper_stop = threading.Event()
         self._gripper_thread: threading.Thread | None = None
+        self._control_sched: tuple[int, int] | None = None  # what libfranka gave its thread
 
     # ------------------------------------------------------------------ connection
 
     def connect(self) -> None:
         fr = self._fr = _franky()
         rt = fr.RealtimeConfig.Enforce if self.realtime else fr.RealtimeConfig.Ignore
+        before = _thread_scheduling()
         try:
             self.robot = fr.Robot(self.host, realtime_config=rt)
         except fr.IncompatibleVersionException as exc:
@@ -311,10 +388,12 @@ class FrankyDriver(ArmDriver):
             ) from exc
         except Exception as exc:
             raise DriverError(f"cannot connect to the robot at {self.host}: {exc}") from exc
+        finally:
+            self._confine_realtime_priority(before)
         self.robot.relative_dynamics_factor = self.relative_dynamics_factor
-        table = JOINT_DYNAMICS_LIMITS[self.joint_limits]
+        planned = planner_limits(self.joint_limits, self.dynamics_margin)
         for name, limit in (("velocity", self.robot.joint_velocity_limit), ("acceleration", self.robot.joint_acceleration_limit), ("jerk", self.robot.joint_jerk_limit)):
-            limit.set(np.minimum(self.dynamics_margin * table[name], np.asarray(limit.max, dtype=float).reshape(7)))
+            limit.set(np.minimum(planned[name], np.asarray(limit.max, dtype=float).reshape(7)))
         if self.with_gripper:
             try:
                 self.gripper = fr.Gripper(self.host)
@@ -326,6 +405,44 @@ class FrankyDriver(ArmDriver):
                 self._gripper_thread = threading.Thread(target=self._poll_gripper, name="franky-gripper-state", daemon=True)
                 self._gripper_thread.start()
         log.info("connected to Franka at %s (franky %s)", self.host, self.describe().get("franky_version"))
+
+    def _confine_realtime_priority(self, before: tuple[int, int] | None) -> None:
+        """Keep libfranka's real-time priority for franky's control thread only.
+
+        libfranka (0.21.2) sets the thread that constructs the robot to the highest
+        ``SCHED_FIFO`` priority wherever it may (as root, or with ``rtprio`` rights), even
+        with ``RealtimeConfig.Ignore``, and every thread started from it later inherits
+        that: the policy loop, its inference threads, the gripper poller, the safety
+        watchdog. At one priority under FIFO none of them yields to franky's 1 kHz control
+        thread, and on franka-sim they starve the server. So the calling thread goes back
+        to its own scheduling here, and :meth:`_control_priority` lends it libfranka's
+        only while franky starts its control thread (which inherits it).
+        """
+        after = _thread_scheduling()
+        if before is None or after is None or after == before:
+            return
+        self._control_sched = after
+        _set_thread_scheduling(before)
+        log.info("libfranka raised the calling thread to scheduling %s; kept for franky's control thread only", after)
+
+    @contextlib.contextmanager
+    def _control_priority(self):
+        """Around a ``robot.move`` that may start franky's control thread: the caller runs at
+        libfranka's priority meanwhile, so the new thread inherits it."""
+        own = _thread_scheduling() if self._control_sched is not None else None
+        if own is None or own == self._control_sched:
+            yield
+            return
+        try:
+            _set_thread_scheduling(self._control_sched)
+        except OSError as exc:  # e.g. the rights were dropped since connect()
+            log.warning("cannot lend the control thread libfranka's priority (%s)", exc)
+            yield
+            return
+        try:
+            yield
+        finally:
+            _set_thread_scheduling(own)
 
     def close(self) -> None:
         self._gripper_stop.set()
@@ -348,6 +465,7 @@ class FrankyDriver(ArmDriver):
             "joint_limits": self.joint_limits,
             "dynamics_margin": self.dynamics_margin,
             "limit_rate": self.limit_rate,
+            "lowpass_cutoff_hz": self.lowpass_cutoff_hz,
         }
         try:
             from importlib.metadata import version
@@ -415,12 +533,16 @@ class FrankyDriver(ArmDriver):
         if robot.is_in_control and robot.current_control_signal_type != signal_type:
             # franky cannot switch a running motion between control signal types.
             self.stop(wait=True)
+        # The filter and limiter settings belong to libfranka's control loop, which the
+        # motion that starts it opens; a motion that replaces a running one keeps them.
         try:
-            robot.move(motion, asynchronous=True, limit_rate=self.limit_rate)
+            with self._control_priority():
+                robot.move(motion, asynchronous=True, limit_rate=self.limit_rate, cutoff_frequency=self.lowpass_cutoff_hz)
         except self._fr.ControlException as exc:
             if "preempted" in str(exc).lower():
                 # The previous motion ended by our own stop(); franky reports it once.
-                robot.move(motion, asynchronous=True, limit_rate=self.limit_rate)
+                with self._control_priority():
+                    robot.move(motion, asynchronous=True, limit_rate=self.limit_rate, cutoff_frequency=self.lowpass_cutoff_hz)
                 return
             raise DriverError(f"robot rejected the motion: {exc}") from exc
         except self._fr.Exception as exc:
@@ -473,7 +595,8 @@ class FrankyDriver(ArmDriver):
             factor = min(factor, max(0.02, needed))
         motion = fr.JointMotion(q, relative_dynamics_factor=factor)
         try:
-            robot.move(motion, limit_rate=self.limit_rate)
+            with self._control_priority():
+                robot.move(motion, limit_rate=self.limit_rate, cutoff_frequency=self.lowpass_cutoff_hz)
         except fr.ControlException as exc:
             if "preempted" in str(exc).lower():
                 raise DriverError("move_to_joints was stopped before reaching its target") from exc
@@ -489,11 +612,11 @@ class FrankyDriver(ArmDriver):
             self._drain()
             return
         kind = robot.current_control_signal_type
+        stop_motion = {fr.ControlSignalType.JointVelocities: fr.JointVelocityStopMotion, fr.ControlSignalType.JointPositions: fr.JointStopMotion}.get(kind)
         try:
-            if kind == fr.ControlSignalType.JointVelocities:
-                robot.move(fr.JointVelocityStopMotion(), asynchronous=True)
-            elif kind == fr.ControlSignalType.JointPositions:
-                robot.move(fr.JointStopMotion(), asynchronous=True)
+            if stop_motion is not None:
+                with self._control_priority():
+                    robot.move(stop_motion(), asynchronous=True, limit_rate=self.limit_rate, cutoff_frequency=self.lowpass_cutoff_hz)
             else:  # torque (impedance mode) or unknown: preempt; the robot holds position
                 robot.stop()
         except fr.Exception as exc:

@@ -74,8 +74,11 @@ class FrankyIOParams(BaseModel):
     velocity_hold_s: float = Field(0.05, gt=0.0, description="A velocity target is held this long if no new one arrives.")
     realtime: bool = Field(True, description="Require a PREEMPT_RT kernel (franky RealtimeConfig.Enforce).")
     joint_limits: Literal["panda", "fr3"] = Field("panda", description="Limit table franky plans within: the Panda's (FER) or the FR3's.")
-    dynamics_margin: float = Field(0.9, gt=0.0, le=1.0, description="Fraction of those limits given to franky's planner.")
+    dynamics_margin: float = Field(0.9, gt=0.0, le=1.0, description="Fraction of the robot's limits the commanded stream may reach, motion switches included (driver.planner_limits).")
     limit_rate: bool = Field(True, description="libfranka's rate limiter on streamed commands.")
+    lowpass_cutoff_hz: float = Field(
+        1000.0, gt=0.0, le=1000.0, description="libfranka's low-pass filter on commands [Hz]; 1000 = off (see FrankyDriver)."
+    )
     with_gripper: bool = Field(True, description="Connect to the Franka Hand.")
     homing_speed_factor: float = Field(0.15, gt=0.0, le=1.0, description="Dynamics factor of move_to_joints.")
     homing_tolerance: float = Field(5e-3, gt=0.0, description="move_to_joints re-commands the pose until every joint is this close [rad].")
@@ -336,6 +339,7 @@ def _build(params: FrankyIOParams) -> tuple[FrankyDriver, RealSenseCamera | None
         joint_limits=params.joint_limits,
         dynamics_margin=params.dynamics_margin,
         limit_rate=params.limit_rate,
+        lowpass_cutoff_hz=params.lowpass_cutoff_hz,
     )
     camera = None
     if params.camera is not None:
