@@ -13,7 +13,7 @@ from .policy import Policy, PolicyParams
 from .randomizer import Randomizer, RandomizerParams
 from .registry import Registry, get_registry, load_registry
 from .task import ResetSample, SceneState, Task, TaskParams
-from .types import ArmCommand, ArmState, GripperState, RobotSpec
+from .types import ArmCommand, ArmState, DynamicsState, GripperState, RobotSpec
 
 __version__ = "0.1.0"
 
@@ -22,5 +22,5 @@ __all__ = [
     "EpisodeSpec", "ActionbenchError", "ConfigError", "RegistryError", "ResultsError", "hookimpl",
     "PluginParams", "Policy", "PolicyParams", "Randomizer", "RandomizerParams", "Registry",
     "get_registry", "load_registry", "ResetSample", "SceneState", "Task", "TaskParams",
-    "ArmCommand", "ArmState", "GripperState", "RobotSpec", "__version__",
+    "ArmCommand", "ArmState", "DynamicsState", "GripperState", "RobotSpec", "__version__",
 ]

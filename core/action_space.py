@@ -1,4 +1,12 @@
-"""The ActionSpace interface: a policy action in [-1, 1]^7 -> an actuator target."""
+"""The ActionSpace interface: a policy action in [-1, 1]^7 -> an actuator target.
+
+Position and velocity spaces are evaluated once per control step and their target is
+held by the actuator over the physics steps between. A torque space is evaluated in two
+stages, as a torque controller runs on a robot: :meth:`ActionSpace.command` once per
+control step turns the action into a goal, and :meth:`ActionSpace.torque` turns that goal
+into joint torques at every physics step, from the arm's dynamics at that instant
+(:class:`~actionbench.core.types.DynamicsState`), which the backend extracts from its physics.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +16,9 @@ from typing import ClassVar, Literal
 from pydantic import Field
 
 from .params import PluginParams
-from .types import Array, ArmCommand, ArmState, RobotSpec
+from .types import Array, ArmCommand, ArmState, DynamicsState, RobotSpec
 
-ActuatorKind = Literal["position", "velocity"]
+ActuatorKind = Literal["position", "velocity", "torque"]
 
 
 class ActionSpaceParams(PluginParams):
@@ -22,11 +30,12 @@ class ActionSpace(abc.ABC):
 
     Subclasses set ``name`` (the registry key), ``Params`` (a pydantic model whose
     ``kind`` literal equals ``name``), ``actuator`` (``"position"`` drives the PD position
-    actuator, ``"velocity"`` the P velocity actuator) and implement :meth:`command`.
+    actuator, ``"velocity"`` the P velocity actuator, ``"torque"`` the torque (motor)
+    actuator) and implement :meth:`command`; a torque space implements :meth:`torque` too.
 
-    ``command`` must be pure and written against the array API: it is traced by
-    ``jax.jit``/``jax.vmap`` in the sim backend and called on NumPy arrays by the twin and
-    real backends. No Python branching on array values, no in-place writes.
+    ``command`` and ``torque`` must be pure and written against the array API: they are
+    traced by ``jax.jit``/``jax.vmap`` in the sim backend and called on NumPy arrays by the
+    twin and real backends. No Python branching on array values, no in-place writes.
     """
 
     name: ClassVar[str]
@@ -49,7 +58,17 @@ class ActionSpace(abc.ABC):
 
     @abc.abstractmethod
     def command(self, action: Array, state: ArmState) -> ArmCommand:
-        """action: (..., 7) in [-1, 1] (already cleaned of NaN by the env); state: see ArmState."""
+        """action: (..., 7) in [-1, 1] (already cleaned of NaN by the env); state: see ArmState.
+
+        Torque spaces: the goal :meth:`torque` tracks until the next control step."""
+
+    def torque(self, goal: ArmCommand, dyn: DynamicsState) -> Array:
+        """Torque spaces: the joint torques (..., 7) [N m] the torque actuator applies for one
+        physics step, from ``goal`` (this space's :meth:`command` of the current control
+        step) and the arm's dynamics now. Called at every physics step (sim: every
+        ``robot.sim_dt``; twin: at the robot controller's 1 kHz). Every torque must be finite
+        and within ``robot.tau_max``."""
+        raise NotImplementedError(f"action space {self.name!r} drives a {self.actuator} actuator; only torque spaces compute torques")
 
     def unit_action_meaning(self) -> dict[str, str]:
         """What a unit action does physically, for ``report tab-action-scaling``."""

@@ -20,9 +20,10 @@ class ActuatorParams(PluginParams):
 class Actuator(abc.ABC):
     """A joint-level controller realised as MuJoCo actuators.
 
-    ``kind`` is ``"position"`` (PD: tau = Kp (q' - q) - Kv qdot, ctrl q' in rad) or
-    ``"velocity"`` (P: tau = Kv (qdot' - qdot), ctrl qdot' in rad/s), matching
-    ``ActionSpace.actuator``. ``elements`` returns one element per arm joint, in joint
+    ``kind`` is ``"position"`` (PD: tau = Kp (q' - q) - Kv qdot, ctrl q' in rad),
+    ``"velocity"`` (P: tau = Kv (qdot' - qdot), ctrl qdot' in rad/s) or ``"torque"``
+    (a motor: tau = ctrl, in N m, written by the backend at every physics step from
+    ``ActionSpace.torque``), matching ``ActionSpace.actuator``. ``elements`` returns one element per arm joint, in joint
     order, named ``actuator1``..``actuator7``.
     """
 
@@ -35,7 +36,7 @@ class Actuator(abc.ABC):
 
     @abc.abstractmethod
     def elements(self, joints: list[str], q_min: list[float], q_max: list[float], qd_max: list[float]) -> list[ET.Element]:
-        """MJCF ``<general>``/``<position>``/``<velocity>`` elements for these joints."""
+        """MJCF ``<general>``/``<position>``/``<velocity>``/``<motor>`` elements for these joints."""
 
     def gain_summary(self) -> dict[str, list[float]]:
         return {k: list(v) for k, v in self.params.model_dump().items() if isinstance(v, (list, tuple))}

@@ -172,12 +172,14 @@ def _build_models(reg: Registry) -> dict[str, type[BaseModel]]:
     as_u = _union(_model_registry_kinds(reg, "action_space"), "action space")
     pos_u = _union(_model_registry_kinds(reg, "actuator", lambda c: c.kind == "position"), "position actuator")
     vel_u = _union(_model_registry_kinds(reg, "actuator", lambda c: c.kind == "velocity"), "velocity actuator")
+    tor_u = _union(_model_registry_kinds(reg, "actuator", lambda c: c.kind == "torque"), "torque actuator")
     rnd_u = _union(_model_registry_kinds(reg, "randomizer"), "randomizer")
     be_u = _union(_model_registry_kinds(reg, "backend"), "backend")
     pol_u = _union(_model_registry_kinds(reg, "policy"), "policy")
     defaults = {
         "position": _default_params(reg, "actuator", "pd_position"),
         "velocity": _default_params(reg, "actuator", "p_velocity"),
+        "torque": _default_params(reg, "actuator", "motor_torque"),
     }
 
     Robot = create_model(
@@ -191,6 +193,7 @@ def _build_models(reg: Registry) -> dict[str, type[BaseModel]]:
         image_size=(int, Field(64, ge=8, le=512, description="Square camera image side [px].")),
         position_actuator=(pos_u, Field(defaults["position"], description="Actuator used by position action spaces.")),
         velocity_actuator=(vel_u, Field(defaults["velocity"], description="Actuator used by velocity action spaces.")),
+        torque_actuator=(tor_u, Field(defaults["torque"], description="Actuator used by torque action spaces (ee_pose_osc, joint_torque).")),
         gripper=(GripperConfig, Field(default_factory=GripperConfig)),
     )
 
@@ -803,7 +806,10 @@ def _field_type(tp, name, value=None):
 #: fields added after configs (and their results) existed, with their defaults: at the
 #: default they are left out of every hash, so a config's hash, and the results and runs
 #: recorded under it, survive an actionbench upgrade that adds a field
-LATER_FIELDS: dict[tuple[str, ...], Any] = {("ppo", "conv_dtype"): "float32", ("task", "eval_guided_reset_prob"): 0.0}
+LATER_FIELDS: dict[tuple[str, ...], Any] = {
+    ("ppo", "conv_dtype"): "float32", ("task", "eval_guided_reset_prob"): 0.0,
+    ("robot", "torque_actuator"): {"kind": "motor_torque", "force_limit": [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]},
+}
 
 #: fields that choose how a result is computed, not what it is (bit-identical either way,
 #: tested): never part of a hash, so switching one neither changes a config's hash nor stops

@@ -39,9 +39,12 @@ class ArmCommand(NamedTuple):
     """An action space's output for the arm.
 
     target: (..., 7) joint target; positions [rad] for a position actuator, velocities
-        [rad/s] for a velocity actuator (see ``ActionSpace.actuator``).
+        [rad/s] for a velocity actuator (see ``ActionSpace.actuator``); for a torque
+        actuator whatever the space's :meth:`~actionbench.core.ActionSpace.torque` reads
+        from it at every physics step (its docstring says what).
     joint_target: (..., 7) the joint position the command aims at [rad] (equal to
-        ``target`` for position actuators; ``q + target * ctrl_dt`` for velocity ones).
+        ``target`` for position actuators; ``q + target * ctrl_dt`` for velocity ones;
+        torque spaces: the posture they hold or pull toward, see the space).
     ee_pos: (..., 3), ee_rot: (..., 3, 3) the Cartesian target (Cartesian spaces), or the
         measured pose passed through (joint spaces).
     ik_failed: (...,) bool, True where inverse kinematics had no valid solution and the
@@ -53,6 +56,33 @@ class ArmCommand(NamedTuple):
     ee_pos: Array
     ee_rot: Array
     ik_failed: Array
+
+
+class DynamicsState(NamedTuple):
+    """What a torque action space reads at every physics step (``ActionSpace.torque``):
+    the arm's state and its rigid-body dynamics at that instant, from the backend's
+    physics (MJX in the sim backend, MuJoCo C in the twin), in the robot base frame.
+
+    q: (..., 7) joint positions [rad]; qd: (..., 7) joint velocities [rad/s].
+    ee_pos: (..., 3) tool-centre-point position [m]; ee_rot: (..., 3, 3) its rotation.
+    jac: (..., 6, 7) the tool-centre-point Jacobian over the arm joints: rows 0-2 linear
+        velocity [m/s per rad/s], rows 3-5 angular velocity [rad/s per rad/s].
+    mass: (..., 7, 7) the joint-space inertia of the arm [kg m^2] (joint armature included;
+        the hand and fingers count as rigidly attached).
+    bias: (..., 7) the joint torques a command must add to cancel the arm's Coriolis,
+        centrifugal and gravity forces [N m], less the gravity the robot compensates on
+        its own (MuJoCo: ``qfrc_bias - qfrc_gravcomp``; this project's Panda model has
+        ``gravcomp=1`` on every link, as the real Panda's controller compensates gravity
+        under torque control, so what is left is Coriolis and centrifugal).
+    """
+
+    q: Array
+    qd: Array
+    ee_pos: Array
+    ee_rot: Array
+    jac: Array
+    mass: Array
+    bias: Array
 
 
 class GripperState(NamedTuple):
@@ -70,3 +100,6 @@ class RobotSpec(NamedTuple):
     qd_max: tuple[float, ...]
     ctrl_dt: float
     joint_margin: float = 0.01  # rad kept between any joint target and its limit
+    #: joint torque limits [N m]; the Panda's (87 N m joints 1-4, 12 N m joints 5-7) unless given.
+    #: Torque action spaces keep every torque they command within them.
+    tau_max: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)

@@ -1,4 +1,4 @@
-"""Semantics of the four paper action spaces and the gripper hysteresis."""
+"""Semantics of the four paper action spaces, the two torque spaces beyond it, and the gripper hysteresis."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import pytest
 from actionbench.core import GripperState
 from actionbench.plugins.action_spaces.gripper import gripper_step
 from actionbench.tasks.panda.kinematics import forward_kinematics
+from actionbench.tasks.scene import LOW_HOME
 
 from test_plugin_contract import ROBOT, consistent_state, make_space
 
@@ -133,3 +134,64 @@ def test_scales_from_config_reach_the_math():
     np.testing.assert_allclose(cmd.target, 0.20, atol=1e-6)
     spec = make_env_spec(cfg, "ee_pose_increment", scale=0.02, ee_x_min=0.45)
     assert spec.action_space.params.workspace_x == (0.45, 0.77)
+
+
+# -- the torque spaces beyond the paper -------------------------------------------------
+
+
+def test_ee_pose_osc_goal_is_the_dx_goal():
+    """ee_pose_osc tracks exactly the pose goal dx sends to its IK; its posture is the last
+    posture with joint 7 from dx's q7 goal."""
+    from test_plugin_contract import states_at
+
+    osc, dx = make_space("ee_pose_osc"), make_space("ee_pose_increment")
+    rng = np.random.default_rng(7)
+    st, _ = states_at(np.asarray(LOW_HOME)[None] + rng.uniform(-0.1, 0.1, (5, 7)), np.zeros((5, 7)))
+    st = st._replace(prev_joint_target=st.q + 0.01)
+    a = rng.uniform(-1, 1, (5, 7))
+    cmd = osc.command(a, st)
+    pos, rot, q7 = dx.pose_goal(a, st)
+    np.testing.assert_array_equal(cmd.ee_pos, pos)
+    np.testing.assert_array_equal(cmd.ee_rot, rot)
+    np.testing.assert_allclose(cmd.joint_target[:, :6], st.prev_joint_target[:, :6])
+    np.testing.assert_allclose(cmd.joint_target[:, 6], q7)
+    assert not cmd.ik_failed.any()
+
+
+@pytest.mark.parametrize("axis", [0, 2, 3])
+def test_ee_pose_osc_asks_for_kp_times_the_error(axis):
+    """At rest, the torque of a small goal step commands a TCP acceleration of exactly kp times
+    the error, J M^-1 (tau - bias) = kp e (the null-space term adds none: it is dynamically
+    consistent), in the step's direction only."""
+    from test_plugin_contract import states_at
+
+    space = make_space("ee_pose_osc")
+    st, dyn = states_at(np.asarray(LOW_HOME)[None], np.zeros((1, 7)))
+    st = st._replace(prev_joint_target=st.q + np.asarray([[0.05, -0.05, 0.05, 0.05, 0.0, 0.05, 0.0]]))  # a posture to pull toward
+    a = np.zeros((1, 7))
+    a[0, axis] = 0.1
+    goal = space.command(a, st)
+    tau = space.torque(goal, dyn)
+    assert np.all(np.abs(tau) < np.asarray(ROBOT.tau_max))  # not clipped
+    acc = (dyn.jac @ np.linalg.solve(dyn.mass, (tau - dyn.bias)[..., None]))[0, :, 0]
+    from actionbench.plugins.action_spaces.torque import orientation_error
+
+    err = np.concatenate([goal.ee_pos - dyn.ee_pos, orientation_error(goal.ee_rot, dyn.ee_rot, np)], axis=-1)[0]
+    expect = np.asarray([space.params.kp_translation] * 3 + [space.params.kp_rotation] * 3) * err
+    assert abs(err[axis]) > 1e-3
+    np.testing.assert_allclose(acc, expect, atol=1e-3 * np.abs(expect).max())
+
+
+def test_joint_torque_unit_action():
+    from test_plugin_contract import states_at
+
+    space = make_space("joint_torque")
+    st, dyn = states_at(np.asarray(LOW_HOME)[None].repeat(3, 0), np.random.default_rng(8).uniform(-1, 1, (3, 7)))
+    a = np.zeros((3, 7))
+    a[:, 1], a[:, 5] = 1.0, -1.0
+    cmd = space.command(a, st)
+    expect = np.zeros((3, 7))
+    expect[:, 1], expect[:, 5] = 0.1 * 87.0, -0.1 * 12.0
+    np.testing.assert_allclose(cmd.target, expect)
+    np.testing.assert_allclose(space.torque(cmd, dyn), np.clip(expect + dyn.bias, -np.asarray(ROBOT.tau_max), ROBOT.tau_max))
+    assert "8.7, 8.7, 8.7, 8.7, 1.2, 1.2, 1.2) N m" in space.unit_action_meaning()["joint"]

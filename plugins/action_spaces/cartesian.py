@@ -65,8 +65,11 @@ class _CartesianParams(ActionSpaceParams):
 class _CartesianBase(ActionSpace):
     units = {"translation": "m/step", "rotation": "rad/step (capped by max_rot_step)", "q7": "rad/step"}
 
-    def ik_target(self, action, state):
-        from actionbench.tasks.panda.kinematics import inverse_kinematics, so3_exp
+    def pose_goal(self, action, state):
+        """The Cartesian goal x (+) c a: position (..., 3) in the workspace box, rotation
+        (..., 3, 3) within ``max_tilt`` of straight down, and q7 (...,) within ``q7_limit``
+        (the goal ee_pose_osc tracks by torque control, too)."""
+        from actionbench.tasks.panda.kinematics import so3_exp
 
         xp = namespace(action, state.q)
         p = self.params
@@ -81,6 +84,13 @@ class _CartesianBase(ActionSpace):
         rot = so3_exp(omega) @ state.ee_rot  # increment about base-frame axes
         rot = clamp_tilt(rot, p.max_tilt, xp)
         q7 = xp.clip(state.q[..., 6] + q7_scale * action[..., 6], -p.q7_limit, p.q7_limit)
+        return pos, rot, q7
+
+    def ik_target(self, action, state):
+        from actionbench.tasks.panda.kinematics import inverse_kinematics
+
+        xp = namespace(action, state.q)
+        pos, rot, q7 = self.pose_goal(action, state)
         q_ik, ok = inverse_kinematics(pos, rot, q7, state.q)
         q_t = xp.where(ok[..., None], q_ik, state.prev_joint_target)
         q_t = clip_joint_positions(q_t, self.robot, xp)

@@ -1,4 +1,5 @@
-"""Built-in actuators: PD position and P velocity joint actuators (reference gains)."""
+"""Built-in actuators: PD position and P velocity joint actuators (reference gains), and a
+torque (motor) actuator for the torque action spaces."""
 
 from __future__ import annotations
 
@@ -65,6 +66,37 @@ class PVelocity(Actuator):
         ]
 
 
+#: the Panda's joint torque limits [N m] (the reference's unused torque actuators have the same forcerange)
+TAU_MAX = (87.0,) * 4 + (12.0,) * 3
+
+
+class MotorTorqueParams(ActuatorParams):
+    kind: Literal["motor_torque"] = "motor_torque"
+    force_limit: JointVector = Field(TAU_MAX, description="Torque limit per joint [N m] (7 values >= 0); ctrl and force are clipped to it.")
+
+
+class MotorTorque(Actuator):
+    """tau = ctrl [N m] (MuJoCo ``motor``, gear 1): the backend writes the torque action
+    space's torque into ctrl at every physics step. No gain of its own, so nothing is
+    hidden between the space's torque and the joint; ``actuator_gains`` domain
+    randomization scales its unit gain like the other actuators' (a torque-constant error)."""
+
+    name = "motor_torque"
+    kind = "torque"
+    Params = MotorTorqueParams
+
+    def elements(self, joints, q_min, q_max, qd_max):
+        p = self.params
+        return [
+            ET.Element("motor", {
+                "name": f"actuator{i + 1}", "joint": j, "gear": "1",
+                "ctrlrange": f"{-p.force_limit[i]:g} {p.force_limit[i]:g}",
+                "forcerange": f"{-p.force_limit[i]:g} {p.force_limit[i]:g}",
+            })
+            for i, j in enumerate(joints)
+        ]
+
+
 def gripper_element() -> ET.Element:
     """The reference gripper: position-like ``general`` actuator on finger_joint1 (ctrl 0..0.04 m)."""
     return ET.Element("general", {
@@ -77,3 +109,4 @@ def gripper_element() -> ET.Element:
 def register_actuators(register):
     register(PDPosition)
     register(PVelocity)
+    register(MotorTorque)

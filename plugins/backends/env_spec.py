@@ -81,7 +81,10 @@ def make_env_spec(cfg, action_space: str, *, scale: float | None = None, ee_x_mi
         as_params = type(as_params).model_validate({**as_params.model_dump(), **updates})
     robot = RobotSpec(tuple(Q_MIN), tuple(Q_MAX), tuple(QD_MAX), cfg.robot.ctrl_dt)
     space = reg.get("action_space", action_space)(as_params, robot)
-    act_params = cfg.robot.position_actuator if space.actuator == "position" else cfg.robot.velocity_actuator
+    act_params = getattr(cfg.robot, f"{space.actuator}_actuator", None)
+    if act_params is None:
+        raise ConfigError(f"action space {action_space!r}: actuator kind {space.actuator!r} has no robot.{space.actuator}_actuator "
+                          "(known: position, velocity, torque)")
     actuator = reg.get("actuator", act_params.kind)(act_params)
     if actuator.kind != space.actuator:
         raise ConfigError(f"robot.{space.actuator}_actuator: {act_params.kind!r} is a {actuator.kind} actuator")

@@ -17,7 +17,8 @@ facts §4, §6, §8.4, §9):
   through ``env_spec.action_space.command`` with an :class:`~actionbench.core.ArmState`
   built from the measurement (the action space's ``base`` param decides what an
   increment is added to; the real configs use ``"measured"``), and the joint position
-  or velocity target is sent as the action space's actuator requires.
+  or velocity target is sent as the action space's actuator requires (a torque space's
+  goal goes to ``io.send_torque_goal``, which only the twin has).
 * **Gripper (pick).** Close (``io.gripper_grasp()``, blocking) when the gripper action is
   below the action space's close threshold, nothing is held and the EE is below
   0.19 m; open when holding and the action is >= the open threshold (0.9). A grasp that
@@ -426,7 +427,15 @@ def _run_one(env_spec, io, policy, ep: EpisodeSpec, limits: ProtocolLimits, *, b
             if not np.all(np.isfinite(target)):  # never pass a non-finite command on
                 target = np.asarray(m.q, float) if space.actuator == "position" else np.zeros(7)
             ik_failures += int(bool(np.asarray(cmd.ik_failed)))
-            if space.actuator == "position":
+            if space.actuator == "torque":  # the goal; the robot's 1 kHz loop runs space.torque on it
+                send_torque = getattr(io, "send_torque_goal", None)
+                if send_torque is None:
+                    from actionbench.core.errors import ActionbenchError
+
+                    raise ActionbenchError(f"action space {space.name!r} drives a torque actuator; {type(io).__name__} has no "
+                                           "torque path (send_torque_goal): evaluate it on the twin")
+                send_torque(space, cmd)
+            elif space.actuator == "position":
                 io.send_joint_position(target)
             else:
                 io.send_joint_velocity(target)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from actionbench.core import ArmState, GripperState
+from actionbench.core import ArmState, DynamicsState, GripperState
 from actionbench.plugins.action_spaces.gripper import gripper_step
 from actionbench.tasks import metrics as M
 from actionbench.tasks.scene import LOW_HOME
@@ -44,6 +44,25 @@ def _quiet_solver_limits(mx):
 
     quiet = int(impl.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
     return mx.replace(opt=mx.opt.replace(_impl=impl.replace(warn_overflow=quiet)))
+
+
+def arm_dynamics_masks(m, ids) -> dict:
+    """Static index data of :meth:`MJXEnv._arm_dynamics`, from the MuJoCo C model: the arm's
+    dof addresses, and per body (and for the TCP site's body) which arm dofs move it
+    (``anc``, (n, 7) 0/1) and its kinematic-tree root (whose ``subtree_com`` is the
+    Jacobian's reference point, as in ``mj_jac``)."""
+    arm = np.asarray(ids["qvel_arm"])
+    arm_bodies = m.dof_bodyid[arm]
+    anc = np.zeros((m.nbody, len(arm)), np.float32)
+    for b in range(m.nbody):
+        chain, c = set(), b
+        while c > 0:
+            chain.add(int(c))
+            c = int(m.body_parentid[c])
+        anc[b] = [float(int(a) in chain) for a in arm_bodies]
+    tcp_body = int(m.site_bodyid[ids["tcp_site"]])
+    return {"dofs": arm, "body_anc": jnp.asarray(anc), "body_root": np.asarray(m.body_rootid),
+            "tcp_anc": jnp.asarray(anc[tcp_body][None]), "tcp_root": np.asarray([m.body_rootid[tcp_body]])}
 
 
 class MJXEnv:
@@ -96,6 +115,8 @@ class MJXEnv:
             guided_sensors[sens[name]] = 1.0
         guided_sensors[sens["robot_box"]] = 2.0  # both pads lie in link0's subtree
         self._guided_sensors = jnp.asarray(guided_sensors)
+        if spec.action_space.actuator == "torque":
+            self._dyn_masks = arm_dynamics_masks(m, self.ids)
         self._reset_compiled = jax.jit(self.reset)
         self._step_jit = jax.jit(self.step)
 
@@ -173,6 +194,57 @@ class MJXEnv:
             return step(mx, dd)
 
         return jax.lax.fori_loop(0, self.spec.n_substeps, body, d)
+
+    def _physics_torque(self, d, mx, goal):
+        """:meth:`_physics` for a torque action space: before every physics step, a forward
+        pass of that step's state gives the arm's dynamics (:meth:`_arm_dynamics`), the space
+        turns them and the control step's ``goal`` into joint torques (``ActionSpace.torque``),
+        and they go into the motor actuators' ctrl for that one step, as a robot's torque
+        controller recomputes its command every cycle. The forward pass is the one
+        ``mjx.step`` begins with, done once more before the torque is known: twice the
+        physics of a position space per step."""
+        from mujoco import mjx
+
+        space = self.spec.action_space
+        forward = jax.vmap(mjx.forward, in_axes=(self.mx_axes, 0))
+        dynamics = jax.vmap(self._arm_dynamics, in_axes=(self.mx_axes, 0))
+        step = jax.vmap(mjx.step, in_axes=(self.mx_axes, 0))
+
+        def body(_, dd):
+            tau = space.torque(goal, dynamics(mx, forward(mx, dd)))
+            # the scene lists the arm's 7 actuators first, the gripper's last (tasks/scene.py)
+            return step(mx, dd.replace(ctrl=dd.ctrl.at[:, :7].set(tau.astype(dd.ctrl.dtype))))
+
+        return jax.lax.fori_loop(0, self.spec.n_substeps, body, d)
+
+    def _arm_dynamics(self, m, d):
+        """One world's :class:`~actionbench.core.DynamicsState` from MuJoCo's own quantities
+        after a forward pass: the arm's joint-space inertia and the TCP Jacobian assembled
+        from ``cdof``/``subtree_com``/``xipos``/``ximat`` and the model's body inertias and
+        armature (the composite-rigid-body sum MuJoCo's ``qM`` is, over the arm's rows and
+        columns; the same formula as ``mj_jac``), and ``qfrc_bias - qfrc_gravcomp``. Only
+        fields that MJX's JAX and Warp implementations both expose are read;
+        ``tests/test_torque_spaces.py`` checks the result against MuJoCo C's ``mj_fullM``,
+        ``mj_jacSite`` and bias forces."""
+        masks = self._dyn_masks
+        arm = masks["dofs"]
+        tcp = self.ids["tcp_site"]
+        cdof = d.cdof[arm]  # (7, 6): rotation, translation of each arm dof, in the com frame
+
+        def jac(points, anc, roots):  # points (n, 3); anc (n, 7): dof k moves body; roots (n,)
+            off = points - d.subtree_com[roots]
+            jp = (cdof[None, :, 3:] + jnp.cross(cdof[None, :, :3], off[:, None, :])) * anc[:, :, None]
+            return jp, cdof[None, :, :3] * anc[:, :, None]  # (n, 7, 3) each
+
+        jp, jr = jac(d.site_xpos[tcp][None], masks["tcp_anc"], masks["tcp_root"])
+        jacobian = jnp.concatenate([jp[0].T, jr[0].T], axis=0)  # (6, 7)
+        bp, br = jac(d.xipos, masks["body_anc"], masks["body_root"])
+        inertia_world = d.ximat @ (m.body_inertia[:, :, None] * jnp.swapaxes(d.ximat, -1, -2))
+        mass = (jnp.einsum("bki,b,bli->kl", bp, m.body_mass, bp) + jnp.einsum("bki,bij,blj->kl", br, inertia_world, br)
+                + jnp.diag(m.dof_armature[arm]))
+        bias = (d.qfrc_bias - d.qfrc_gravcomp)[arm]
+        return DynamicsState(d.qpos[self.ids["qpos_arm"]], d.qvel[arm], d.site_xpos[tcp], frame_rot(d.site_xmat, tcp, jnp),
+                             jacobian, mass, bias)
 
     def _forward(self, d, mx):
         from mujoco import mjx
@@ -340,9 +412,13 @@ class MJXEnv:
             grip = gripper_step(a_g, info["gripper"], spec.close_threshold, g.open_threshold, g.width_step, g.open_width)
         else:
             grip = GripperState(jnp.zeros_like(info["gripper"].closed), jnp.full_like(info["gripper"].width_target, g.open_width))
-        ctrl = jnp.concatenate([cmd.target, grip.width_target[:, None]], axis=-1).astype(d.ctrl.dtype)
-        d = d.replace(ctrl=ctrl)
-        d = self._physics(d, mx)
+        if spec.action_space.actuator == "torque":  # the arm's ctrl is written at every physics step
+            ctrl = jnp.concatenate([jnp.zeros_like(cmd.target), grip.width_target[:, None]], axis=-1).astype(d.ctrl.dtype)
+            d = self._physics_torque(d.replace(ctrl=ctrl), mx, cmd)
+        else:
+            ctrl = jnp.concatenate([cmd.target, grip.width_target[:, None]], axis=-1).astype(d.ctrl.dtype)
+            d = d.replace(ctrl=ctrl)
+            d = self._physics(d, mx)
         scene = self._scene(d)
         reward, task_info, task_metrics = spec.task.step(scene, info["task"], info["reset"])
         success = spec.task.success(scene, info["reset"])

@@ -15,6 +15,14 @@ the episode loop (``episode_loop.run_protocol_episodes``) cannot tell the two ap
     velocity target expires after :attr:`TwinRobotIO.velocity_hold_s` without a new one
     (franky/the safety watchdog stop the arm), so a blocking gripper call never leaves
     the arm running;
+  - torque action space (``send_torque_goal``): the space's own control law
+    (``ActionSpace.torque``) runs in this 1 kHz loop on NumPy, from the goal of the last
+    command and the arm's dynamics at each step (MuJoCo C after ``mj_step1``: ``mj_fullM``,
+    ``mj_jacSite``, ``qfrc_bias - qfrc_gravcomp``), as a torque controller on the robot
+    would; like a velocity target, a torque goal expires after
+    :attr:`TwinRobotIO.velocity_hold_s` without a new one (the robot's torque interface
+    stops a motion whose commands stop: franky's torque motions time out after 50 ms),
+    and the arm is then held at its configuration by the joint impedance;
   - torques are clipped to the Panda's limits (87 N m joints 1-4, 12 N m joints 5-7);
     gravity stays compensated by the model's ``gravcomp``.
 
@@ -175,7 +183,8 @@ class TwinRobotIO(RobotIO):
       seed: seed of the sensor noise until :meth:`reset_scene` reseeds it per episode.
     """
 
-    #: a velocity target is dropped to zero after this long without a new command [s]
+    #: a velocity target is dropped to zero (a torque goal to a joint impedance hold) after
+    #: this long without a new command [s]
     velocity_hold_s: float = 0.05
     #: passive viscous damping left on the arm joints in the twin [N m s/rad] (None: the model's)
     arm_passive_damping: float | None = 0.0
@@ -210,9 +219,14 @@ class TwinRobotIO(RobotIO):
                 raise ValueError(f"TwinParams.{name} needs 7 values, got {g.shape}")
         self.rng = np.random.default_rng(seed)
 
-        # controller state
+        # controller state (torque mode: _target is (action space, goal ArmCommand))
         self._mode = "position"
         self._target = np.zeros(7)
+        self._va_idx = np.asarray(self.ids["qvel_arm"])
+        self._tcp = int(self.ids["tcp_site"])
+        self._full_m = np.zeros((m.nv, m.nv))
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
         self._t_cmd = 0.0
         self._pending: deque = deque()
         # gripper state: per-finger ctrl target ramping toward _grip_goal at _grip_rate [m/s]
@@ -298,6 +312,54 @@ class TwinRobotIO(RobotIO):
             raise ValueError(f"twin: non-finite {mode} command {target}")
         self._pending.append((self.data.time + self.params.command_latency_s, mode, target.copy()))
 
+    def _queue_torque(self, space, goal) -> None:
+        goal = type(goal)(*(np.array(x, dtype=float) if np.asarray(x).dtype != bool else np.array(x) for x in goal))
+        if not all(np.all(np.isfinite(x)) for x in goal):
+            raise ValueError(f"twin: non-finite torque goal {goal}")
+        self._pending.append((self.data.time + self.params.command_latency_s, "torque", (space, goal)))
+
+    def arm_dynamics(self):
+        """The arm's :class:`~actionbench.core.DynamicsState` now, from MuJoCo C (valid after
+        ``mj_forward`` or ``mj_step1``): ``mj_fullM`` and ``mj_jacSite`` restricted to the
+        arm's dofs, ``qfrc_bias - qfrc_gravcomp``; true joint readings (the robot's own
+        controller reads its encoders, not the noisy measurement)."""
+        from actionbench.core import DynamicsState
+
+        m, d, va = self.model, self.data, self._va_idx
+        mujoco.mj_fullM(m, d, self._full_m)
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._tcp)
+        jac = np.concatenate([self._jacp[:, va], self._jacr[:, va]], axis=0)
+        return DynamicsState(d.qpos[self._qa].copy(), d.qvel[self._va].copy(), d.site_xpos[self._tcp].copy(),
+                             d.site_xmat[self._tcp].reshape(3, 3).copy(), jac, self._full_m[np.ix_(va, va)].copy(),
+                             (d.qfrc_bias - d.qfrc_gravcomp)[va])
+
+    def _torque_substep(self) -> None:
+        """One physics step of the torque mode: forward to this state, the space's torque from
+        its dynamics, then the rest of the step (``mj_step1``/``mj_step2``: what ``mj_step``
+        does, with the control computed in between, as MuJoCo's control callback would)."""
+        m, d = self.model, self.data
+        mujoco.mj_step1(m, d)
+        space, goal = self._target
+        tau = np.asarray(space.torque(goal, self.arm_dynamics()), dtype=float).reshape(7)
+        if not np.all(np.isfinite(tau)):
+            raise ValueError(f"twin: action space {space.name!r} returned non-finite torques {tau}")
+        np.minimum(tau, TAU_MAX, out=tau)
+        np.maximum(tau, _NEG_TAU_MAX, out=tau)
+        d.qfrc_applied[self._va] = tau
+        self._gripper_ctrl_step()
+        mujoco.mj_step2(m, d)
+        self.sim_steps += 1
+        self._version += 1
+        if self.render_enabled:
+            self._history.append((d.time, d.qpos.copy()))
+
+    def _gripper_ctrl_step(self) -> None:
+        if self._grip_act >= 0:
+            step = self._grip_rate * self.sim_dt
+            diff = self._grip_goal - self._grip_ctrl
+            self._grip_ctrl += step if diff > step else (-step if diff < -step else diff)
+            self.data.ctrl[self._grip_act] = self._grip_ctrl
+
     def _substep(self) -> None:
         d = self.data
         t = d.time
@@ -305,6 +367,10 @@ class TwinRobotIO(RobotIO):
         while pending and pending[0][0] <= t + 1e-9:
             _, self._mode, self._target = pending.popleft()
             self._t_cmd = t
+        if self._mode == "torque":
+            if t - self._t_cmd <= self.velocity_hold_s + 1e-9:
+                return self._torque_substep()
+            self._mode, self._target = "position", d.qpos[self._qa].copy()  # expired: hold where the arm is
         va = self._va
         qd = d.qvel[va]
         if self._mode == "velocity":
@@ -317,11 +383,7 @@ class TwinRobotIO(RobotIO):
         np.minimum(tau, TAU_MAX, out=tau)
         np.maximum(tau, _NEG_TAU_MAX, out=tau)
         d.qfrc_applied[va] = tau
-        if self._grip_act >= 0:
-            step = self._grip_rate * self.sim_dt
-            diff = self._grip_goal - self._grip_ctrl
-            self._grip_ctrl += step if diff > step else (-step if diff < -step else diff)
-            d.ctrl[self._grip_act] = self._grip_ctrl
+        self._gripper_ctrl_step()
         mujoco.mj_step(self.model, d)
         self.sim_steps += 1
         self._version += 1
@@ -377,6 +439,13 @@ class TwinRobotIO(RobotIO):
 
     def send_joint_velocity(self, qd_target: np.ndarray) -> None:
         self._queue("velocity", qd_target)
+
+    def send_torque_goal(self, space, goal) -> None:
+        """A torque action space's goal (its ``command``); ``space.torque`` turns it into
+        joint torques at every 1 kHz step until the next goal."""
+        if getattr(space, "actuator", None) != "torque":
+            raise ValueError(f"twin: send_torque_goal needs a torque action space, got {getattr(space, 'name', space)!r}")
+        self._queue_torque(space, goal)
 
     def stop(self) -> None:
         self._hold_here()

@@ -142,6 +142,7 @@ def build_training(rep: Report) -> None:
 
     cfg = rep.cfg
     runs = load_training(cfg, rep.results_root, rep)
+    runs.update({k: v for k, v in _companion_runs(cfg, rep).items() if k not in runs})
     labels = {k: row_label(k) for k in runs}
     metrics = _curve_metrics(cfg, runs, rep)
     panels = [Panel(f"{cfg.task.kind}: {CURVES[m][0]}", m, CURVES[m][1], runs, labels) for m in metrics]
@@ -150,6 +151,25 @@ def build_training(rep: Report) -> None:
     t = final_table(rep, f"{cfg.id}-final", f"{cfg.title}: final deterministic evaluation across seeds", [(cfg.id, cfg, runs)], metrics)
     rep.add(write_table(t, rep.out_dir), "final values across seeds (IQM, median, mean, median-run seed)")
     rep.printed.append(to_markdown(t))
+
+
+def _companion_runs(cfg, rep: Report) -> dict:
+    """The training runs of ``cfg``'s companions beyond the paper (``beyond.companions``),
+    where they exist; a note says where they would be where they do not."""
+    from .beyond import companions
+
+    out: dict = {}
+    for comp in companions(cfg):
+        base = Path(rep.results_root) / comp.id / "train"
+        what = f"{comp.id} (beyond the paper: {', '.join(a.kind for a in comp.action_spaces)})"
+        try:
+            out.update(load_training(comp, rep.results_root, rep) if base.is_dir() else {})
+        except ResultsError as exc:  # its rows are left out; the paper's report still stands
+            rep.notes.append(f"{what}: left out: {exc}")
+            continue
+        if not any(a.kind in out for a in comp.action_spaces):
+            rep.notes.append(f"{what}: not trained yet, no runs under {display_path(base)} (`actionbench train {comp.id}`)")
+    return out
 
 
 # -- figure: collisions and jerk over training of the source experiments -------------

@@ -15,9 +15,23 @@ ROW_NAMES = {
     "joint_position_increment": "Joint pos. inc.",
     "joint_velocity": "Joint vel.",
     "scripted_pick": "Pick script",
+    "ee_pose_osc": "Pose inc. OSC",
+    "joint_torque": "Joint torque",
 }
-SYMBOL_TEXT = {"dx": "δx", "xdot": "ẋ", "dq": "δq", "v": "v"}
-SYMBOL_LATEX = {"dx": r"$\delta \mathbf{x}$", "xdot": r"$\dot{\mathbf{x}}$", "dq": r"$\delta \mathbf{q}$", "v": r"$\mathbf{v}$"}
+SYMBOL_TEXT = {"dx": "δx", "xdot": "ẋ", "dq": "δq", "v": "v", "osc": "δx→τ", "tau": "τ"}
+SYMBOL_LATEX = {"dx": r"$\delta \mathbf{x}$", "xdot": r"$\dot{\mathbf{x}}$", "dq": r"$\delta \mathbf{q}$", "v": r"$\mathbf{v}$",
+                "osc": r"$\delta \mathbf{x} \rightarrow \boldsymbol{\tau}$", "tau": r"$\boldsymbol{\tau}$"}
+#: the paper's four action spaces; a row of any other registered action space is marked
+#: "beyond the paper" (BEYOND) in every table and figure
+PAPER_SPACES = ("ee_pose_increment", "ee_pose_velocity", "joint_position_increment", "joint_velocity")
+BEYOND = "beyond the paper"
+
+
+def beyond_paper(name: str) -> bool:
+    """True for a registered action space that is not one of the paper's four."""
+    from actionbench.core.registry import get_registry
+
+    return name not in PAPER_SPACES and name in get_registry().entries["action_space"]
 
 
 def _symbol(name: str) -> str | None:
@@ -32,16 +46,18 @@ def _symbol(name: str) -> str | None:
 def row_label(name: str, latex: bool = False) -> str:
     sym = _symbol(name)
     base = ROW_NAMES.get(name, name)
+    mark = f", {BEYOND}" if beyond_paper(name) else ""
     if sym is None:
-        return base if not latex else base.replace("_", r"\_")
+        return (base if not latex else base.replace("_", r"\_")) + mark
     if latex:
-        return f"{base} ({SYMBOL_LATEX.get(sym, sym)})"
-    return f"{base} ({SYMBOL_TEXT.get(sym, sym)})"
+        return f"{base} ({SYMBOL_LATEX.get(sym, sym)}){mark}"
+    return f"{base} ({SYMBOL_TEXT.get(sym, sym)}){mark}"
 
 
 def short_label(name: str) -> str:
     sym = _symbol(name)
-    return SYMBOL_TEXT.get(sym, sym) if sym else ROW_NAMES.get(name, name)
+    text = SYMBOL_TEXT.get(sym, sym) if sym else ROW_NAMES.get(name, name)
+    return f"{text} (beyond)" if beyond_paper(name) else text
 
 
 @dataclass(frozen=True)

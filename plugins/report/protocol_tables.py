@@ -328,11 +328,36 @@ def real_tables(rep: Report, backend: str, rows: list[RowResult]) -> list[Table]
     return [main, stats_t, seeds_t]
 
 
+def _companion_rows(cfg, rep: Report, backend: str, have: set) -> list[RowResult]:
+    """The rows of ``cfg``'s companions beyond the paper (``beyond.companions``) evaluated on
+    ``backend``, where they exist (each checked against its own config hash); a note says
+    where they would be where they do not."""
+    from dataclasses import replace
+
+    from .beyond import companions
+
+    out: list[RowResult] = []
+    for comp in companions(cfg):
+        base = Path(rep.results_root) / comp.id / "eval" / backend
+        if not base.is_dir():
+            rep.notes.append(f"{comp.id} (beyond the paper: {', '.join(a.kind for a in comp.action_spaces)}): not evaluated yet, "
+                             f"no {backend} results under {display_path(base)} (`actionbench reproduce {comp.id}`)")
+            continue
+        try:
+            _, rows = load_evaluation(comp, rep.results_root, replace(rep, cfg=comp), backend)  # notes and sources: the same lists
+        except ResultsError as exc:  # its rows are left out; the paper's table still stands
+            rep.notes.append(f"{comp.id} (beyond the paper): left out: {exc}")
+            continue
+        out += [r for r in rows if r.key not in have and r.key not in {p.kind for p in comp.evaluation.policies}]
+    return out
+
+
 def build_evaluation(rep: Report, backend: str | None = None) -> None:
     from .figures import MetricSeries, real_metric_figure
 
     cfg = rep.cfg
     be, rows = load_evaluation(cfg, rep.results_root, rep, backend)
+    rows += _companion_rows(cfg, rep, be, {r.key for r in rows})
     if all(r.chosen is None for r in rows):
         raise ResultsError(f"{Path(rep.results_root) / cfg.id / 'eval' / be}: no evaluated policy of {cfg.id} found")
     tables = real_tables(rep, be, rows)

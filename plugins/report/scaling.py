@@ -87,7 +87,9 @@ def unit_meaning(space: str, params, ctrl_dt: float) -> dict[str, Any]:
         if group == "translation" and base == "m":
             ee_step = per_step
     note = "per Cartesian axis"
-    if joint_step is not None:
+    if cls.actuator == "torque" and "translation" not in cls.units:
+        ee_step, note = _torque_ee_step(space, params, robot)
+    elif joint_step is not None:
         from actionbench.tasks.scene import LOW_HOME
 
         q0 = np.asarray(LOW_HOME, dtype=float)
@@ -101,6 +103,82 @@ def unit_meaning(space: str, params, ctrl_dt: float) -> dict[str, Any]:
         ee_step = disp[j]
         note = f"largest over joints (joint {j + 1}) at the home pose"
     return {"groups": groups, "ee_step_m": ee_step, "ee_note": note, "plugin": plugin_text, "actuator": cls.actuator}
+
+
+def _torque_ee_step(space: str, params, robot) -> tuple[float, str]:
+    """A joint-torque space's end-effector figure: from rest at the reference home pose, the
+    largest over the 7 joints of the EE translation in one control step under a unit
+    action on that joint alone, 1/2 |J M^-1 tau| ctrl_dt^2 (the arm's inertia and TCP
+    Jacobian from MuJoCo C on this project's Panda; no damping, friction or contact)."""
+    import mujoco
+
+    from actionbench.core.registry import get_registry
+    from actionbench.tasks.scene import LOW_HOME
+    from actionbench.tasks.panda.kinematics import forward_kinematics
+
+    cls = get_registry().get("action_space", space)
+    m = _panda_model()
+    d = mujoco.MjData(m)
+    arm = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}")] for i in range(1, 8)]
+    qadr = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}")] for i in range(1, 8)]
+    d.qpos[qadr] = LOW_HOME
+    mujoco.mj_forward(m, d)
+    full, jacp = np.zeros((m.nv, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_fullM(m, d, full)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+    mujoco.mj_jacSite(m, d, jacp, None, site)
+    mass, jac = full[np.ix_(arm, arm)], jacp[:, arm]
+    space_obj = cls(params, robot)
+    pos, rot = forward_kinematics(np.asarray(LOW_HOME, dtype=float))
+    from actionbench.core import ArmState
+
+    q0 = np.asarray(LOW_HOME, dtype=float)
+    state = ArmState(q0, np.zeros(7), pos, rot, q0, pos, rot)
+    disp = []
+    for i in range(7):
+        a = np.zeros(7)
+        a[i] = 1.0
+        tau = np.asarray(space_obj.command(a, state).target, dtype=float)  # the policy's torque (bias 0 at rest)
+        disp.append(0.5 * float(np.linalg.norm(jac @ np.linalg.solve(mass, tau))) * robot.ctrl_dt ** 2)
+    j = int(np.argmax(disp))
+    return disp[j], (f"from rest in one step, 0.5 |J M^-1 tau| ctrl_dt², largest over joints (joint {j + 1}) at the home pose "
+                     "(MuJoCo inertia; no damping)")
+
+
+_PANDA_MODEL: list = []
+
+
+def _panda_model():
+    """This project's Panda scene (the pick task's, its own actuators irrelevant here), compiled once."""
+    if not _PANDA_MODEL:
+        from actionbench.core.experiments import load_experiment
+        from actionbench.plugins.backends.env_spec import make_env_spec
+
+        cfg, _ = load_experiment("fig-pick-sim")
+        _PANDA_MODEL.append(make_env_spec(cfg, "joint_position_increment").mj_model)
+    return _PANDA_MODEL[0]
+
+
+def _unit_row(space: str, k: str, scfg, setting: str, title: str) -> dict[str, Any]:
+    """One row of the units tables: what a unit action of ``space`` means in setting ``k``."""
+    params = space_params(scfg, space, setting)
+    dt = scfg.robot.ctrl_dt
+    mu = unit_meaning(space, params, dt)
+    parts = []
+    if mu["actuator"] == "torque":  # the space says what its unit action is (N m, gains): its own words
+        parts.append(mu["plugin"])
+    else:
+        for group, s, unit, other in mu["groups"]:
+            parts.append(f"{group}: {s:g} {unit}" + (f" = {other}" if other else ""))
+    if space == "ee_pose_velocity":
+        parts.append("sent as joint velocity (q' − q)/ctrl_dt")
+    if setting == "real" and scfg.evaluation is not None and space in scfg.evaluation.ee_x_min:
+        parts.append(f"EE x ≥ {scfg.evaluation.ee_x_min[space]:g} m")
+    ee = mu["ee_step_m"]
+    return {"key": space, "setting_key": k, "row": Cell(row_label(space), latex=row_label(space, latex=True)), "setting": title,
+            "scale": Cell(f"{params.scale:g}", {"value": params.scale}), "actuator": mu["actuator"],
+            "meaning": "; ".join(parts), "ee_step": Cell(S.fmt(ee, 4), {"value": ee}),
+            "ee_speed": Cell(S.fmt(ee / dt, 3), {"value": ee / dt}), "ee_note": mu["ee_note"]}
 
 
 def build_scaling(rep: Report) -> None:
@@ -156,21 +234,7 @@ def build_scaling(rep: Report) -> None:
         for k, scfg, setting in settings:
             if space not in [a.kind for a in scfg.action_spaces]:
                 continue
-            params = space_params(scfg, space, setting)
-            dt = scfg.robot.ctrl_dt
-            mu = unit_meaning(space, params, dt)
-            parts = []
-            for group, s, unit, other in mu["groups"]:
-                parts.append(f"{group}: {s:g} {unit}" + (f" = {other}" if other else ""))
-            if space == "ee_pose_velocity":
-                parts.append("sent as joint velocity (q' − q)/ctrl_dt")
-            if setting == "real" and scfg.evaluation is not None and space in scfg.evaluation.ee_x_min:
-                parts.append(f"EE x ≥ {scfg.evaluation.ee_x_min[space]:g} m")
-            ee = mu["ee_step_m"]
-            urows.append({"key": space, "setting_key": k, "row": Cell(row_label(space), latex=row_label(space, latex=True)), "setting": title_of(k),
-                          "scale": Cell(f"{params.scale:g}", {"value": params.scale}), "actuator": mu["actuator"],
-                          "meaning": "; ".join(parts), "ee_step": Cell(S.fmt(ee, 4), {"value": ee}),
-                          "ee_speed": Cell(S.fmt(ee / dt, 3), {"value": ee / dt}), "ee_note": mu["ee_note"]})
+            urows.append(_unit_row(space, k, scfg, setting, title_of(k)))
     ctrl_dts = sorted({scfg.robot.ctrl_dt for _, scfg, _ in settings})
     notes.append(f"Control period ctrl_dt = {', '.join(f'{d:g}' for d in ctrl_dts)} s: rad/step = rad/s × ctrl_dt, m/s = m/step ÷ ctrl_dt.")
     notes.append("Joint spaces: every joint gets the scale; the EE figure is the largest end-effector translation over the 7 "
@@ -178,7 +242,38 @@ def build_scaling(rep: Report) -> None:
                  "not what the actuator achieves). Cartesian spaces: the translation per axis.")
     units = Table(f"{cfg.id}-units", "What a unit action means physically, in sim and on the real robot", ucols, urows,
                   rep.hash, rep.manifest_text, notes)
-    for t, d in ((scales, "the action scales, paper vs config"), (units, "what a unit action means physically per action space and setting")):
+    tables = [(scales, "the action scales, paper vs config"), (units, "what a unit action means physically per action space and setting")]
+    beyond = _beyond_table(rep, settings, ucols, title_of)
+    if beyond is not None:
+        tables.append((beyond, "what a unit action means physically for the action spaces beyond the paper"))
+    for t, d in tables:
         rep.add(write_table(t, rep.out_dir), d)
-    rep.printed += [to_markdown(scales), to_markdown(units)]
+    rep.printed += [to_markdown(t) for t, _ in tables]
     rep.extra_manifest["scale_sources"] = {k: scfg.id for k, scfg, _ in settings}
+
+
+def _beyond_table(rep: Report, settings, ucols, title_of) -> Table | None:
+    """The units table of the action spaces beyond the paper: those of each source's
+    companion experiments (``beyond.companions``: fig-pick-sim-beyond beside fig-pick-sim,
+    ...), per setting, with each companion's own params and scales. None without any."""
+    from .beyond import companions
+
+    rows, seen = [], set()
+    for k, scfg, setting in settings:
+        for comp in companions(scfg):
+            for space in (a.kind for a in comp.action_spaces):
+                if (space, k) not in seen:
+                    seen.add((space, k))
+                    row = _unit_row(space, k, comp, setting, title_of(k))
+                    row["source"] = comp.id
+                    rows.append(row)
+    if not rows:
+        return None
+    cols = ucols[:3] + [Column("source", "Experiment", align="l")] + ucols[3:]
+    notes = ["Beyond the paper: action spaces the paper does not have, from the experiments that extend its sources "
+             f"({', '.join(sorted({r['source'] for r in rows}))}), with the params and scales those experiments run with.",
+             "Torque spaces: the unit action changes the goal (ee_pose_osc: the pose goal, as δx) or the torque (joint_torque) "
+             "held for the control step; the torque is recomputed at every physics step on top of gravity and Coriolis "
+             "compensation and clipped to the Panda's torque limits (87 N m joints 1-4, 12 N m joints 5-7)."]
+    return Table(f"{rep.cfg.id}-beyond", "What a unit action means physically, action spaces beyond the paper", cols, rows,
+                 rep.hash, rep.manifest_text, notes)
