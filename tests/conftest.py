@@ -11,6 +11,13 @@ import pytest
 
 CACHE = Path(os.environ.get("ACTIONBENCH_JAX_CACHE", Path.home() / ".cache" / "actionbench" / "jax"))
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("ACTIONBENCH_JAX_CACHE", str(CACHE))
+# The same cache for every process a test starts (CLI commands, scripts, Ray workers, trial
+# workers): jax reads these at import, so a child whose code never calls configure_jax (a Ray
+# worker running run_training, `actionbench eval`) loads what this process compiled.
+for _k, _v in (("JAX_COMPILATION_CACHE_DIR", str(CACHE)), ("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"),
+               ("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")):
+    os.environ.setdefault(_k, _v)
 
 
 EXAMPLE_PLUGIN = Path(__file__).resolve().parents[1] / "examples" / "actionbench-ee-position"

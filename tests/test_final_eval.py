@@ -43,13 +43,14 @@ def test_final_eval_refuses_a_policy_of_another_task_before_building_anything(tm
 
 @pytest.mark.slow
 def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
-    # 2 worlds and 12-step episodes keep it small; the protocol is the same at 1024 worlds
+    # 2 worlds and 5-step episodes keep it small (each env step costs ~0.25 s on CPU); the
+    # protocol is the same at 1024 worlds and full-length episodes
     res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--action-space", "joint_velocity", "--worlds", "2",
-                                   "--set", "ppo.eval_episode_steps=12", "--out", str(tmp_path)])
+                                   "--set", "ppo.eval_episode_steps=5", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     (s,) = json.loads((tmp_path / "final-eval.json").read_text())
     assert s["worlds"] == 2 and s["seed"] == 0 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
-    assert s["pooled"]["metrics"]["episode_length"]["mean"] <= 12
+    assert s["pooled"]["metrics"]["episode_length"]["mean"] <= 5
     assert s["eval_indices"] == list(F.FINAL_EVAL_INDICES)
     assert not math.isnan(s["pooled"]["metrics"]["episode_length"]["mean"])
     for ext in ("md", "tex", "csv"):

@@ -248,11 +248,14 @@ def ray_cluster():
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'actionbench[ray]')")
     from conftest import CACHE
 
-    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "ACTIONBENCH_JAX_CACHE")}
+    cache_env = {"ACTIONBENCH_JAX_CACHE": str(CACHE), "JAX_COMPILATION_CACHE_DIR": str(CACHE),
+                 "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "-1"}
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", *cache_env)}
     # the workers import the run functions of _sweep_helpers by name, and real training runs
-    # there use the tests' persistent compilation cache
+    # there use the tests' persistent compilation cache: run_training never configures one, and
+    # jax in a worker reads these variables at import (without them a worker compiles afresh)
     os.environ["PYTHONPATH"] = os.pathsep.join([str(HERE)] + ([saved["PYTHONPATH"]] if saved["PYTHONPATH"] else []))
-    os.environ["ACTIONBENCH_JAX_CACHE"] = str(CACHE)
+    os.environ.update(cache_env)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield ray
@@ -308,7 +311,9 @@ def test_ray_sweep_runs_real_training(ray_cluster, tmp_path):
     """The Ray engine with the default run function (the real ``run_training``: MJX env,
     brax PPO) on a tiny config: the run trains in a Ray worker, its folder comes back
     complete (metrics, manifest, policy, DONE) and ``actionbench report`` reads it."""
-    from test_training import NUM_ENVS, STEPS, TINY  # the smoke run's config: its compiles are cached
+    # the reference run's config in test_training.py: one compilation, shared with the worker through the
+    # persistent cache (conftest.py hands its JAX_COMPILATION_CACHE_DIR to every process)
+    from test_training import EVAL_ROW_STEPS, EVAL_STEPS, NUM_ENVS, STEPS, TINY
 
     ov = [f"ppo.num_envs={NUM_ENVS}", f"ppo.num_eval_envs={NUM_ENVS}", f"ppo.num_timesteps={STEPS}", *TINY, "seeds=[0]"]
     out, wout = tmp_path / "driver", tmp_path / "worker"
@@ -320,8 +325,8 @@ def test_ray_sweep_runs_real_training(ray_cluster, tmp_path):
     assert is_done(folder) and (folder / "policy.npz").is_file()
     with open(folder / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [int(float(r["step"])) for r in rows] == [0, 80, 160, 240]
-    assert all(float(r["eval/episode_length"]) == 10 for r in rows)
+    assert [int(float(r["step"])) for r in rows] == EVAL_ROW_STEPS
+    assert all(float(r["eval/episode_length"]) == EVAL_STEPS for r in rows)
     m = json.loads((folder / "manifest.json").read_text())
     assert m["status"] == "done" and m["env_steps"] == STEPS and m["action_space"] == "joint_velocity"
     assert summary_of(out)["engine"] == "ray"

@@ -486,11 +486,16 @@ def test_multi_device_data_parallel(tmp_path):
 # -- real MJX env: smoke run, checkpoints, export, resume after SIGKILL ----------------
 
 ACTION_SPACE = "joint_velocity"
+# Small: on a 2-core CPU one batched MJX step takes ~0.25 s at 1, 4 or 8 worlds alike, so
+# these runs cost what their number of sequential env steps does (3 x 10 to train, 6 x 5 to
+# evaluate); three epochs leave a kill or a time limit a run half done to resume.
+EVAL_STEPS = 5
 TINY = [
     "ppo.batch_size=4", "ppo.num_minibatches=2", "ppo.unroll_length=5", "ppo.num_updates_per_batch=2",
-    "ppo.num_evals=4", "ppo.eval_episode_steps=10",
+    "ppo.num_evals=4", f"ppo.eval_episode_steps={EVAL_STEPS}",
 ]
-NUM_ENVS, STEPS = 4, 240  # 40 env steps per training step, 2 per epoch, 3 epochs
+NUM_ENVS, STEPS = 4, 120  # 40 env steps per training step, 1 per epoch, 3 epochs
+EVAL_ROW_STEPS = [0, 40, 80, 120]  # metrics.csv's "step" column: the step-0 evaluation and one per epoch
 
 
 def _cli_args(out: Path) -> list[str]:
@@ -546,11 +551,11 @@ def test_smoke_training_real_env(reference_run):
     for col in ("training/total_loss", "training/policy_loss", "training/v_loss", "training/entropy_loss",
                 "train/reward_per_step", "train/reward_gripper_box_per_step", "eval/episode_reward"):
         assert col in header, col
-    assert [int(float(x["step"])) for x in rows] == [0, 80, 160, 240]
+    assert [int(float(x["step"])) for x in rows] == EVAL_ROW_STEPS
     for x in rows[1:]:
         assert np.isfinite(float(x["training/total_loss"])) and np.isfinite(float(x["train/reward_per_step"]))
         assert float(x["sps"]) > 0
-    assert all(float(x["eval/episode_length"]) == 10 for x in rows)
+    assert all(float(x["eval/episode_length"]) == EVAL_STEPS for x in rows)
 
     man = json.loads((run / "manifest.json").read_text())
     assert man["card"] and man["seeds"] == [0] and man["wall_time_s"] > 0 and man["config_hash"]
@@ -868,7 +873,7 @@ def test_export_and_inference(reference_run, tmp_path):
 
 @pytest.mark.slow
 def test_resume_after_sigkill_is_bit_identical(reference_run, tmp_path):
-    from actionbench.plugins.training.checkpoints import latest_checkpoint, read_npz
+    from actionbench.plugins.training.checkpoints import checkpoint_name, latest_checkpoint, read_npz
 
     out = tmp_path / "killed"
     run = out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed0"
@@ -879,7 +884,7 @@ def test_resume_after_sigkill_is_bit_identical(reference_run, tmp_path):
     try:
         deadline = time.time() + 400
         while time.time() < deadline and proc.poll() is None:
-            if (run / "checkpoints" / "ckpt_0001_000000000080.npz").exists():
+            if (run / "checkpoints" / checkpoint_name(1, EVAL_ROW_STEPS[1])).exists():
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the training process ended before it could be killed: " + (tmp_path / "killed.log").read_text()[-2000:]
@@ -950,38 +955,39 @@ def test_time_limit_stops_at_an_epoch_boundary_and_resumes_bit_identical(referen
 
 @pytest.mark.slow
 def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_path):
-    """``actionbench train --batch-seeds 2`` on the MJX env (seeds 0 and 1, 8 worlds): seed 0
-    ends bit for bit as the reference single-seed run, in seed 0's own randomized worlds;
-    each seed gets its own DONE, policy and manifest. Killed after one epoch with seed 1's
-    newest checkpoint lost (a kill between the seeds' checkpoint writes), the same command
-    resumes both from the epoch they share and again ends as the reference."""
+    """Batched seeds on the MJX env (seeds 0 and 1, 8 worlds), each seed in its own
+    randomized worlds: two epochs in one process leave seed 0 bit for bit at the reference
+    single-seed run's epoch-2 state. Killed there with seed 1's newest checkpoint lost (a
+    kill between the seeds' checkpoint writes), ``actionbench train --batch-seeds 2``
+    resumes both from the epoch they share and seed 0 ends bit for bit as the reference
+    run; each seed gets its own DONE, policy and manifest."""
     from actionbench.core.cli import main
     from actionbench.plugins.randomizers.model_dr import dr_key, randomized_fields
-    from actionbench.plugins.training.checkpoints import latest_checkpoint, list_checkpoints, read_npz
+    from actionbench.plugins.training.checkpoints import checkpoint_epoch, latest_checkpoint, list_checkpoints, read_npz
     from actionbench.plugins.training.run import get_trainer, resolve_train_config, run_training_seeds
 
     import json
 
     from click.testing import CliRunner
 
-    want, _ = read_npz(latest_checkpoint(Path(reference_run["run_dir"]) / "checkpoints"))
+    ref = {checkpoint_epoch(p): p for p in list_checkpoints(Path(reference_run["run_dir"]) / "checkpoints")}
     want_rows = _read_rows(Path(reference_run["run_dir"]) / "metrics.csv")
+    out = tmp_path / "batched"
 
-    def check_seed0(out):
-        run = out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed0"
-        got, _ = read_npz(latest_checkpoint(run / "checkpoints"))
+    def run_dir(s):
+        return out / "fig-pick-sim" / "train" / ACTION_SPACE / f"seed{s}"
+
+    def same_params(ckpt, want_ckpt):
+        want, _ = read_npz(want_ckpt)
+        got, _ = read_npz(ckpt)
         diff = [k for k in want if not np.array_equal(want[k], got[k])]
         assert sorted(got) == sorted(want) and not diff, f"{len(diff)} leaves differ, e.g. {diff[:3]}"
-        for x, y in zip(want_rows, _read_rows(run / "metrics.csv")):
-            for col in ("step", "eval/episode_reward", "eval/episode_success", "training/total_loss"):
-                assert x.get(col) == y.get(col), col
 
-    out = tmp_path / "batched"
-    res = CliRunner().invoke(main, _cli_args(out) + ["--seed", "1", "--batch-seeds", "2"])
-    assert res.exit_code == 0, res.output
-    assert "seed0:" in res.output and "seed1:" in res.output
-    check_seed0(out)
     cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    first = run_training_seeds(cfg, ACTION_SPACE, [0, 1], out, progress=False, stop_after_epochs=2)
+    assert [r["epoch"] for r in first] == [2, 2] and not any(r["done"] for r in first)
+    assert first[0]["seed_batch"] == [0, 1]
+    same_params(latest_checkpoint(run_dir(0) / "checkpoints"), ref[2])
     trainer = get_trainer(cfg, ACTION_SPACE, [0, 1])
     env = trainer.env.unwrapped
     assert trainer.num_seeds == 2 and env.num_worlds == 2 * NUM_ENVS
@@ -989,23 +995,26 @@ def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_
         own = randomized_fields(env._mj, env._base_mx, env.spec.randomizers, dr_key(s), NUM_ENVS)
         for k, v in own.items():
             np.testing.assert_array_equal(np.asarray(env.model_fields[k])[i * NUM_ENVS:(i + 1) * NUM_ENVS], np.asarray(v))
-        run = out / "fig-pick-sim" / "train" / ACTION_SPACE / f"seed{s}"
-        man = json.loads((run / "manifest.json").read_text())
-        assert (run / "DONE").is_file() and (run / "policy.npz").is_file()
-        assert man["seed_batch"] == [0, 1] and man["seed"] == s and man["status"] == "done"
-    a, _ = read_npz(latest_checkpoint(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed1" / "checkpoints"))
-    assert any(not np.array_equal(a[k], want[k]) for k in want)
-
-    out = tmp_path / "killed"
-    first = run_training_seeds(cfg, ACTION_SPACE, [0, 1], out, progress=False, stop_after_epochs=1)
-    assert [r["epoch"] for r in first] == [1, 1] and not any(r["done"] for r in first)
-    lost = latest_checkpoint(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed1" / "checkpoints")
+    lost = latest_checkpoint(run_dir(1) / "checkpoints")
+    assert checkpoint_epoch(lost) == 2
     lost.unlink()
-    again = run_training_seeds(cfg, ACTION_SPACE, [0, 1], out, progress=False)
-    assert [r["resumed_from"][:9] for r in again] == ["ckpt_0000"] * 2 and all(r["done"] for r in again)
-    assert again[0]["seed_batch"] == [0, 1]
-    check_seed0(out)
-    assert len(list_checkpoints(out / "fig-pick-sim" / "train" / ACTION_SPACE / "seed0" / "checkpoints")) == 2
+
+    res = CliRunner().invoke(main, _cli_args(out) + ["--seed", "1", "--batch-seeds", "2"])
+    assert res.exit_code == 0, res.output
+    assert "seed0:" in res.output and "seed1:" in res.output
+    same_params(latest_checkpoint(run_dir(0) / "checkpoints"), ref[3])
+    for x, y in zip(want_rows, _read_rows(run_dir(0) / "metrics.csv"), strict=True):
+        for col in ("step", "eval/episode_reward", "eval/episode_success", "training/total_loss"):
+            assert x.get(col) == y.get(col), col
+    for s in (0, 1):
+        man = json.loads((run_dir(s) / "manifest.json").read_text())
+        assert (run_dir(s) / "DONE").is_file() and (run_dir(s) / "policy.npz").is_file()
+        assert man["seed_batch"] == [0, 1] and man["seed"] == s and man["status"] == "done"
+        assert man["resumed_from"].startswith("ckpt_0001_"), man["resumed_from"]  # the epoch both still held
+    a, _ = read_npz(latest_checkpoint(run_dir(1) / "checkpoints"))
+    want, _ = read_npz(ref[3])
+    assert any(not np.array_equal(a[k], want[k]) for k in want)  # seed 1 is a run of its own
+    assert len(list_checkpoints(run_dir(0) / "checkpoints")) == 2
 
 
 def test_train_config_overrides():
