@@ -263,8 +263,8 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
 
 def test_twin_profile_parts_are_exclusive(monkeypatch):
     """A timed call inside another (a frame a policy call renders) counts for its own part only,
-    so the parts of ``benchmarks/probes/twin_profile.py``'s table add up to the wall time."""
-    prof = _load("twin_profile", "benchmarks/probes")
+    so the parts of ``benchmarks/twin_profile.py``'s table add up to the wall time."""
+    prof = _load("twin_profile")
     clock = [0.0]  # a clock that moves only when the loop below "works"
     monkeypatch.setattr(prof.time, "perf_counter", lambda: clock[0])
 

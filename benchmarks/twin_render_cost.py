@@ -1,6 +1,6 @@
 """What the twin's wrist frame costs, and which cheaper renders keep the policy's pixels.
 
-    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/probes/twin_render_cost.py [--frames 30]
+    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/twin_render_cost.py [--frames 30]
 
 On ``--frames`` random arm poses and cuboid positions of ``table-real-pick`` (the first at the
 home pose), renders the wrist camera in several ways and reports, per way, the wall time per
@@ -31,7 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_common.py
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from _common import save, table  # noqa: E402

@@ -1,7 +1,7 @@
 """Where a twin protocol trial spends its time, by part of the control step.
 
-    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/probes/twin_profile.py --policy ee_pose_increment --trials 1
-    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/probes/twin_profile.py --policy scripted_pick --trials 2
+    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/twin_profile.py --policy ee_pose_increment --trials 1
+    LP_NUM_THREADS=1 taskset -c 1 python benchmarks/twin_profile.py --policy scripted_pick --trials 2
     ... --compare results/table-real-pick/eval/twin/<policy>/episodes.csv   # and check the records
     ... --cprofile 20                                                       # and the top functions
 
@@ -39,7 +39,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/_common.py
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/_common.py
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from _common import save, table  # noqa: E402
