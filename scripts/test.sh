@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Fresh machine -> installed package -> full test suite (CPU only; 12 min 38 s of pytest on the 2-core
-# development machine, 2026-12-14, a new clone with the JAX cache of earlier runs).
+# Fresh machine -> installed package -> full test suite (CPU only; 10 min 50 s of pytest, 12 min 32 s
+# in all, on the 2-core development machine, 2026-12-22, a new clone with the JAX cache of earlier runs).
 #   bash scripts/test.sh
 # Creates .venv (reused when present), installs actionbench with its [dev] extra, the
 # system libraries for headless MuJoCo rendering (EGL/OSMesa, when run as root with apt),
