@@ -109,6 +109,22 @@ def test_gpus_per_run_follow_num_devices():
 # -- local engine ------------------------------------------------------------------------
 
 
+def test_every_run_function_configures_jax_first(monkeypatch):
+    """The run functions every engine calls (train, the local and Ray sweeps) set up the
+    persistent compilation cache themselves, before anything else: a sweep's processes
+    load what earlier ones compiled, as `actionbench train`'s do (docs/gpu.md)."""
+    from actionbench.core.errors import ConfigError
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.training import run
+
+    calls = []
+    monkeypatch.setattr(run, "configure_jax", lambda *a, **k: calls.append(a))
+    cfg, _ = load_experiment("fig-pick-sim")
+    with pytest.raises(ConfigError, match="give each seed once"):  # no seed: refused after the set-up
+        run.run_training_seeds(cfg, "joint_velocity", [], "unused-out")  # run_training is its one-seed call
+    assert calls == [()]
+
+
 def test_local_sweep_retry_report_rerun(tmp_path):
     counter = tmp_path / "calls"
     fn = H.make_flaky(counter, fail_first={"ee_pose_velocity/0": 1, "joint_velocity/0": -1}, no_done=["joint_position_increment/0"])

@@ -233,6 +233,10 @@ def run_training_seeds(cfg, action_space: str, seeds: Sequence[int], out_root, *
     SIGINT (Ctrl-C) and SIGTERM end the process within seconds, the newest checkpoint
     intact (:mod:`.interrupt`); the same call continues from it. ``manifest_extra``: more
     keys for each run's ``manifest.json`` (``train --smoke`` records ``preset``)."""
+    # every engine's runs come through here (train, the local and Ray sweeps, Python
+    # callers), so each gets the persistent cache of $ACTIONBENCH_JAX_CACHE and no GPU
+    # preallocation, not only the processes that `actionbench train` starts (idempotent)
+    configure_jax()
     with stop_on_signals():
         return _run_training_seeds(cfg, action_space, seeds, out_root, progress=progress, cfg_path=cfg_path,
                                    stop_after_epochs=stop_after_epochs, deadline=deadline,
