@@ -79,6 +79,27 @@ __all__ = ["TwinRobotIO", "TAU_MAX", "GRASP_FORCE", "GRASP_SPEED", "GRASP_EPSILO
 #: Panda joint torque limits [N m].
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 _NEG_TAU_MAX = -TAU_MAX
+
+
+def mujoco_arm_dynamics(m, d, qa, va, site, full_m=None, jacp=None, jacr=None):
+    """The arm's :class:`~actionbench.core.DynamicsState` from MuJoCo C (valid after
+    ``mj_forward`` or ``mj_step1``): ``mj_fullM`` and ``mj_jacSite`` of ``site`` restricted to
+    the arm's dofs ``va`` (a slice or an index array), ``qfrc_bias - qfrc_gravcomp``, and the
+    true joint state at ``qa``/``va``. ``full_m`` (nv, nv), ``jacp``/``jacr`` (3, nv): buffers
+    to reuse (the twin's 1 kHz loop), else allocated."""
+    from actionbench.core import DynamicsState
+
+    full_m = np.zeros((m.nv, m.nv)) if full_m is None else full_m
+    jacp = np.zeros((3, m.nv)) if jacp is None else jacp
+    jacr = np.zeros((3, m.nv)) if jacr is None else jacr
+    mujoco.mj_fullM(m, d, full_m)
+    mujoco.mj_jacSite(m, d, jacp, jacr, site)
+    jac = np.concatenate([jacp[:, va], jacr[:, va]], axis=0)
+    mass = full_m[va][:, va].copy()  # the arm's block, for a slice or an index array alike
+    return DynamicsState(d.qpos[qa].copy(), d.qvel[va].copy(), d.site_xpos[site].copy(),
+                         d.site_xmat[site].reshape(3, 3).copy(), jac, mass, (d.qfrc_bias - d.qfrc_gravcomp)[va])
+
+
 #: the reference grasp call (reference-code-facts §4): width 0, force 4 N, speed 0.1 m/s
 GRASP_FORCE = 4.0
 GRASP_SPEED = 0.1
@@ -222,7 +243,6 @@ class TwinRobotIO(RobotIO):
         # controller state (torque mode: _target is (action space, goal ArmCommand))
         self._mode = "position"
         self._target = np.zeros(7)
-        self._va_idx = np.asarray(self.ids["qvel_arm"])
         self._tcp = int(self.ids["tcp_site"])
         self._full_m = np.zeros((m.nv, m.nv))
         self._jacp = np.zeros((3, m.nv))
@@ -319,39 +339,34 @@ class TwinRobotIO(RobotIO):
         self._pending.append((self.data.time + self.params.command_latency_s, "torque", (space, goal)))
 
     def arm_dynamics(self):
-        """The arm's :class:`~actionbench.core.DynamicsState` now, from MuJoCo C (valid after
-        ``mj_forward`` or ``mj_step1``): ``mj_fullM`` and ``mj_jacSite`` restricted to the
-        arm's dofs, ``qfrc_bias - qfrc_gravcomp``; true joint readings (the robot's own
-        controller reads its encoders, not the noisy measurement)."""
-        from actionbench.core import DynamicsState
-
-        m, d, va = self.model, self.data, self._va_idx
-        mujoco.mj_fullM(m, d, self._full_m)
-        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._tcp)
-        jac = np.concatenate([self._jacp[:, va], self._jacr[:, va]], axis=0)
-        return DynamicsState(d.qpos[self._qa].copy(), d.qvel[self._va].copy(), d.site_xpos[self._tcp].copy(),
-                             d.site_xmat[self._tcp].reshape(3, 3).copy(), jac, self._full_m[np.ix_(va, va)].copy(),
-                             (d.qfrc_bias - d.qfrc_gravcomp)[va])
+        """The arm's :class:`~actionbench.core.DynamicsState` now (:func:`mujoco_arm_dynamics`
+        of the TCP site); true joint readings (the robot's own controller reads its encoders,
+        not the noisy measurement)."""
+        return mujoco_arm_dynamics(self.model, self.data, self._qa, self._va, self._tcp, self._full_m, self._jacp, self._jacr)
 
     def _torque_substep(self) -> None:
         """One physics step of the torque mode: forward to this state, the space's torque from
         its dynamics, then the rest of the step (``mj_step1``/``mj_step2``: what ``mj_step``
         does, with the control computed in between, as MuJoCo's control callback would)."""
-        m, d = self.model, self.data
-        mujoco.mj_step1(m, d)
+        mujoco.mj_step1(self.model, self.data)
         space, goal = self._target
         tau = np.asarray(space.torque(goal, self.arm_dynamics()), dtype=float).reshape(7)
         if not np.all(np.isfinite(tau)):
             raise ValueError(f"twin: action space {space.name!r} returned non-finite torques {tau}")
+        self._finish_step(tau, mujoco.mj_step2)
+
+    def _finish_step(self, tau, step) -> None:
+        """The end of every physics step: the arm torques ``tau`` clipped to the Panda's limits
+        and applied, the gripper's ctrl ramp, ``step`` (``mj_step``, or ``mj_step2`` after an
+        ``mj_step1``), the counters and the frame history."""
         np.minimum(tau, TAU_MAX, out=tau)
         np.maximum(tau, _NEG_TAU_MAX, out=tau)
-        d.qfrc_applied[self._va] = tau
+        self.data.qfrc_applied[self._va] = tau
         self._gripper_ctrl_step()
-        mujoco.mj_step2(m, d)
+        step(self.model, self.data)
         self.sim_steps += 1
         self._version += 1
-        if self.render_enabled:
-            self._history.append((d.time, d.qpos.copy()))
+        self._push_history()
 
     def _gripper_ctrl_step(self) -> None:
         if self._grip_act >= 0:
@@ -380,15 +395,7 @@ class TwinRobotIO(RobotIO):
                 tau = -self.Kv * qd
         else:
             tau = self.K * (self._target - d.qpos[self._qa]) - self.D * qd
-        np.minimum(tau, TAU_MAX, out=tau)
-        np.maximum(tau, _NEG_TAU_MAX, out=tau)
-        d.qfrc_applied[va] = tau
-        self._gripper_ctrl_step()
-        mujoco.mj_step(self.model, d)
-        self.sim_steps += 1
-        self._version += 1
-        if self.render_enabled:
-            self._history.append((d.time, d.qpos.copy()))
+        self._finish_step(tau, mujoco.mj_step)
 
     def _push_history(self) -> None:
         if self.render_enabled:

@@ -112,51 +112,45 @@ def _torque_ee_step(space: str, params, robot) -> tuple[float, str]:
     Jacobian from MuJoCo C on this project's Panda; no damping, friction or contact)."""
     import mujoco
 
-    from actionbench.core.registry import get_registry
-    from actionbench.tasks.scene import LOW_HOME
-    from actionbench.tasks.panda.kinematics import forward_kinematics
-
-    cls = get_registry().get("action_space", space)
-    m = _panda_model()
-    d = mujoco.MjData(m)
-    arm = [m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}")] for i in range(1, 8)]
-    qadr = [m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"joint{i}")] for i in range(1, 8)]
-    d.qpos[qadr] = LOW_HOME
-    mujoco.mj_forward(m, d)
-    full, jacp = np.zeros((m.nv, m.nv)), np.zeros((3, m.nv))
-    mujoco.mj_fullM(m, d, full)
-    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
-    mujoco.mj_jacSite(m, d, jacp, None, site)
-    mass, jac = full[np.ix_(arm, arm)], jacp[:, arm]
-    space_obj = cls(params, robot)
-    pos, rot = forward_kinematics(np.asarray(LOW_HOME, dtype=float))
     from actionbench.core import ArmState
+    from actionbench.core.registry import get_registry
+    from actionbench.plugins.backends.twin_io import mujoco_arm_dynamics
+    from actionbench.tasks.panda.kinematics import forward_kinematics
+    from actionbench.tasks.scene import LOW_HOME
 
+    spec = _panda_spec()
+    m, ids = spec.mj_model, spec.ids
+    d = mujoco.MjData(m)
     q0 = np.asarray(LOW_HOME, dtype=float)
+    d.qpos[ids["qpos_arm"]] = q0
+    mujoco.mj_forward(m, d)
+    dyn = mujoco_arm_dynamics(m, d, ids["qpos_arm"], ids["qvel_arm"], int(ids["tcp_site"]))
+    space_obj = get_registry().get("action_space", space)(params, robot)
+    pos, rot = forward_kinematics(q0)
     state = ArmState(q0, np.zeros(7), pos, rot, q0, pos, rot)
     disp = []
     for i in range(7):
         a = np.zeros(7)
         a[i] = 1.0
         tau = np.asarray(space_obj.command(a, state).target, dtype=float)  # the policy's torque (bias 0 at rest)
-        disp.append(0.5 * float(np.linalg.norm(jac @ np.linalg.solve(mass, tau))) * robot.ctrl_dt ** 2)
+        disp.append(0.5 * float(np.linalg.norm(dyn.jac[:3] @ np.linalg.solve(dyn.mass, tau))) * robot.ctrl_dt ** 2)
     j = int(np.argmax(disp))
     return disp[j], (f"from rest in one step, 0.5 |J M^-1 tau| ctrl_dt², largest over joints (joint {j + 1}) at the home pose "
                      "(MuJoCo inertia; no damping)")
 
 
-_PANDA_MODEL: list = []
+_PANDA_SPEC: list = []
 
 
-def _panda_model():
-    """This project's Panda scene (the pick task's, its own actuators irrelevant here), compiled once."""
-    if not _PANDA_MODEL:
+def _panda_spec():
+    """This project's Panda scene (the pick task's env spec, its own actuators irrelevant here), built once."""
+    if not _PANDA_SPEC:
         from actionbench.core.experiments import load_experiment
         from actionbench.plugins.backends.env_spec import make_env_spec
 
         cfg, _ = load_experiment("fig-pick-sim")
-        _PANDA_MODEL.append(make_env_spec(cfg, "joint_position_increment").mj_model)
-    return _PANDA_MODEL[0]
+        _PANDA_SPEC.append(make_env_spec(cfg, "joint_position_increment"))
+    return _PANDA_SPEC[0]
 
 
 def _unit_row(space: str, k: str, scfg, setting: str, title: str) -> dict[str, Any]:
