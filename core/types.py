@@ -92,6 +92,10 @@ class GripperState(NamedTuple):
     width_target: Array
 
 
+#: the Panda's joint torque limits [N m] (87 N m joints 1-4, 12 N m joints 5-7)
+PANDA_TAU_MAX: tuple[float, ...] = (87.0,) * 4 + (12.0,) * 3
+
+
 class RobotSpec(NamedTuple):
     """Static facts about the robot an action space or safety layer needs."""
 
@@ -102,4 +106,4 @@ class RobotSpec(NamedTuple):
     joint_margin: float = 0.01  # rad kept between any joint target and its limit
     #: joint torque limits [N m]; the Panda's (87 N m joints 1-4, 12 N m joints 5-7) unless given.
     #: Torque action spaces keep every torque they command within them.
-    tau_max: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+    tau_max: tuple[float, ...] = PANDA_TAU_MAX

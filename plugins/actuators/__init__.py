@@ -10,6 +10,7 @@ from pydantic import Field
 
 from actionbench.core import Actuator, ActuatorParams, hookimpl
 from actionbench.core.params import JointVector
+from actionbench.core.types import PANDA_TAU_MAX
 
 KP = (1000.0, 1000.0, 750.0, 750.0, 300.0, 300.0, 300.0)
 KV = (20.0, 20.0, 4.0, 4.0, 2.0, 2.0, 2.0)
@@ -44,7 +45,7 @@ class PDPosition(Actuator):
 class PVelocityParams(ActuatorParams):
     kind: Literal["p_velocity"] = "p_velocity"
     kv: JointVector = Field(KV, description="Velocity gain per joint [N m s/rad] (7 values >= 0).")
-    force_limit: JointVector = Field((87.0,) * 4 + (12.0,) * 3, description="Torque limit per joint [N m] (7 values >= 0).")
+    force_limit: JointVector = Field(PANDA_TAU_MAX, description="Torque limit per joint [N m] (7 values >= 0).")
 
 
 class PVelocity(Actuator):
@@ -66,13 +67,10 @@ class PVelocity(Actuator):
         ]
 
 
-#: the Panda's joint torque limits [N m] (the reference's unused torque actuators have the same forcerange)
-TAU_MAX = (87.0,) * 4 + (12.0,) * 3
-
-
 class MotorTorqueParams(ActuatorParams):
     kind: Literal["motor_torque"] = "motor_torque"
-    force_limit: JointVector = Field(TAU_MAX, description="Torque limit per joint [N m] (7 values >= 0); ctrl and force are clipped to it.")
+    # the Panda's limits (the reference's unused torque actuators have the same forcerange)
+    force_limit: JointVector = Field(PANDA_TAU_MAX, description="Torque limit per joint [N m] (7 values >= 0); ctrl and force are clipped to it.")
 
 
 class MotorTorque(Actuator):

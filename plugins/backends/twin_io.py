@@ -69,6 +69,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede im
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from actionbench.core.types import PANDA_TAU_MAX  # noqa: E402
+
 from .robot_io import Measurement, RobotIO  # noqa: E402
 from .twin_params import TwinParams  # noqa: E402
 
@@ -77,7 +79,7 @@ log = logging.getLogger(__name__)
 __all__ = ["TwinRobotIO", "TAU_MAX", "GRASP_FORCE", "GRASP_SPEED", "GRASP_EPSILON_INNER", "GRASP_EPSILON_OUTER"]
 
 #: Panda joint torque limits [N m].
-TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
+TAU_MAX = np.array(PANDA_TAU_MAX)
 _NEG_TAU_MAX = -TAU_MAX
 
 
