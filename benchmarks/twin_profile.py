@@ -74,7 +74,7 @@ class PartTimers:
         setattr(owner, attr, timed)
 
 
-def compare(records: list[dict], csv_path: Path, policy_name: str) -> list[str]:
+def compare(records: list[dict], csv_path: Path) -> list[str]:
     from actionbench.plugins.report.reproduce import _cell
 
     before = {int(r["episode"]): r for r in csv.DictReader(csv_path.open())}
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
         buf = _io.StringIO()
         pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(a.cprofile)
         print(buf.getvalue())
-    diffs = compare(records, a.compare, run.name) if a.compare else None
+    diffs = compare(records, a.compare) if a.compare else None
     if diffs is not None:
         print(f"records vs {a.compare}: " + ("identical" if not diffs else f"{len(diffs)} difference(s)"))
         for d in diffs[:20]:

@@ -94,7 +94,7 @@ def main(argv=None) -> int:
 
     no_msaa = copy.deepcopy(model)
     no_msaa.vis.quality.offsamples = 0
-    r_full, r_nomsaa, r_sq = renderer(model, h, w), renderer(no_msaa, h, w), renderer(model, h, h)
+    r_nomsaa, r_sq = renderer(no_msaa, h, w), renderer(model, h, h)
     small = {(320, 240): renderer(model, 240, 320), (160, 120): renderer(model, 120, 160)}
     t_stamp = iter(range(10**9))  # a fresh time stamp per call: the twin's one-frame cache never hits
 
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         rows.append({"render": name, "ms/frame": ms,
                      "frames whose 64x64 input differs": "-" if differ is None else f"{differ}/{len(poses)}"})
     io.close()
-    for r in (r_full, r_nomsaa, r_sq, *small.values()):
+    for r in (r_nomsaa, r_sq, *small.values()):
         r.close()
     print(table(rows, ["render", "ms/frame", "frames whose 64x64 input differs"]))
     save("twin_render_cost", {"device": "cpu", "git_sha": git_sha(), "measured": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "frames": a.frames, "repeats": a.repeats, "rows": rows,

@@ -572,7 +572,6 @@ def train_command(id_or_file, action_space, seeds, out, num_envs, steps, overrid
                           f"({cfg.training or 'none named'}), not by it" + (f"; run `{hint}`" if hint else ""))
     if out is None:
         out = SMOKE_OUT if smoke else Path("results")
-    configure_jax()  # persistent compilation cache only where $ACTIONBENCH_JAX_CACHE is set
     names = [a.kind for a in cfg.action_spaces]
     spaces = [action_space] if action_space else names
     seed_list = [int(s) for s in seeds] if seeds else ([0] if smoke else list(cfg.seeds))
