@@ -22,7 +22,11 @@ fraction also holds the cost of moving the arm.
 ``--graph-modes default none jax warp warp_staged warp_staged_ex`` times the main table once per
 MJX-Warp CUDA graph capture mode (``MJXEnv(graph_mode=...)``, ``$ACTIONBENCH_MJX_GRAPH_MODE``
 for training) and gives, for each mode after the first, the largest difference of its last
-state from the first mode's (the same reset and actions: 0.0 means the same states).
+state from the first mode's (the same reset and actions: 0.0 means the same states) and the
+state field it is in (``max_diff_leaf``). Naming the first mode twice (``default default ...``)
+measures how far two runs of the same mode drift apart, the yardstick for the other modes. A
+mode the card or driver refuses (an error while building or running it) is a row with its
+``error`` and the next mode runs; ``--out-suffix`` keeps one run's JSON from replacing another's.
 """
 
 from __future__ import annotations
@@ -63,25 +67,28 @@ def timed(fn, state, action, steps, final: list | None = None):
     return dt
 
 
-def state_difference(a, b) -> float:
-    """Largest absolute difference between two env states' array leaves (0.0: identical;
-    inf where the trees or shapes differ)."""
+def state_difference(a, b) -> tuple[float, str]:
+    """(largest absolute difference between two env states' array leaves, the path of the
+    leaf it is in): (0.0, "") where identical; inf where the trees or shapes differ."""
     import jax
     import numpy as np
 
-    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    la, lb = jax.tree_util.tree_leaves_with_path(a), jax.tree_util.tree_leaves_with_path(b)
     if len(la) != len(lb):
-        return float("inf")
-    worst = 0.0
-    for x, y in zip(la, lb):
+        return float("inf"), "(different trees)"
+    worst, where = 0.0, ""
+    for (path, x), (_, y) in zip(la, lb):
         x, y = np.asarray(x), np.asarray(y)
+        name = jax.tree_util.keystr(path)
         if x.shape != y.shape:
-            return float("inf")
+            return float("inf"), name
         if x.size and x.dtype.kind in "fiub":
             x, y = x.astype(np.float64), y.astype(np.float64)
             d = np.where(np.isnan(x) & np.isnan(y), 0.0, np.abs(x - y))  # NaN on both sides is equal
-            worst = max(worst, float(np.where(np.isnan(d), np.inf, d).max()))  # NaN on one side is not
-    return worst
+            m = float(np.where(np.isnan(d), np.inf, d).max())  # NaN on one side is not
+            if m > worst:
+                worst, where = m, name
+    return worst, where
 
 
 def make_actions(kind: str, n: int, size: int, steps: int, seed: int = 0):
@@ -187,6 +194,8 @@ def main(argv=None):
     ap.add_argument("--experiment", default="fig-pick-sim")
     ap.add_argument("--action-space", default="joint_velocity")
     ap.add_argument("--no-raw", action="store_true")
+    ap.add_argument("--out-suffix", default="", metavar="TEXT",
+                    help="JSON name env_throughput-TEXT-<card>.json (default env_throughput-<card>.json)")
     ap.add_argument("--testspeed", action="store_true", help="Also run mujoco.mjx.warp.testspeed on the scene.")
     ap.add_argument("--compare-action-spaces", type=int, default=0, metavar="N",
                     help="Also time the env step (with render) of every action space of the experiment at N worlds, "
@@ -225,17 +234,27 @@ def main(argv=None):
     first_state = {}  # (worlds, render) -> the first mode's last state
     for n, render, mode in [(n, r, m) for n in args.worlds for r in (True, False) for m in modes]:
         t0 = time.perf_counter()
-        env = MJXEnv(spec, n, render=render, graph_mode=mode)
-        st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
-        a = make_actions(args.actions, n, env.action_size, args.steps)
-        last = []
-        dt = timed(env._step_jit, st, a, args.steps, final=last)
-        row = {"worlds": n, "render": render, "actions": args.actions, "graph_mode": mode or "default",
-               "env_steps_per_s": n * args.steps / dt, "setup_s": time.perf_counter() - t0 - dt}
+        row = {"worlds": n, "render": render, "actions": args.actions, "graph_mode": mode or "default"}
+        env = st = None
+        try:
+            env = MJXEnv(spec, n, render=render, graph_mode=mode)
+            st = env._reset_jit(jax.random.split(jax.random.PRNGKey(0), n))
+            a = make_actions(args.actions, n, env.action_size, args.steps)
+            last = []
+            dt = timed(env._step_jit, st, a, args.steps, final=last)
+        except Exception as e:  # noqa: BLE001 - a mode this card or driver refuses is a result too
+            if len(modes) == 1:
+                raise
+            row["error"] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
+            print(f"graph mode {row['graph_mode']} at {n} worlds failed: {row['error']}", flush=True)
+            rows.append(row)
+            del env, st
+            continue
+        row.update(env_steps_per_s=n * args.steps / dt, setup_s=time.perf_counter() - t0 - dt)
         if (n, render) not in first_state:
             first_state[(n, render)] = last[0]
         else:  # the same reset and actions: the same kernels should give the same state
-            row["max_diff_vs_first_mode"] = state_difference(first_state[(n, render)], last[0])
+            row["max_diff_vs_first_mode"], row["max_diff_leaf"] = state_difference(first_state[(n, render)], last[0])
         if not args.no_raw:
             rdt = raw_ceiling(env, args.steps)
             row["raw_steps_per_s"] = n * args.steps / rdt
@@ -273,14 +292,16 @@ def main(argv=None):
 
     payload = {"device": device_name(), "git_sha": git_sha(), "packages": package_versions(), "per_action_space": per_space, "experiment": args.experiment, "action_space": args.action_space, "steps": args.steps,
                "rows": rows, "note": "env step = 10 physics substeps (sim_dt 0.004, ctrl_dt 0.04) + task + IK/action space + 64x64 render"}
-    cols = ["worlds", "render", "actions", "graph_mode", "env_steps_per_s", "max_diff_vs_first_mode", "raw_steps_per_s",
-            "fraction_of_raw", "testspeed_physics_steps_per_s", "peak_gib"]
+    cols = ["worlds", "render", "actions", "graph_mode", "env_steps_per_s", "max_diff_vs_first_mode", "max_diff_leaf",
+            "raw_steps_per_s", "fraction_of_raw", "testspeed_physics_steps_per_s", "peak_gib"]
+    if any("error" in r for r in rows):
+        cols.append("error")
     print(f"\n# env throughput on {payload['device']}\n")
     print(table(rows, cols))
     if per_space:
         print("\n## cost of each action space (env step with render)\n")
         print(table(per_space, ["action_space", "worlds", "actions", "repeats", "env_steps_per_s", "ms_per_step", "ms_per_step_min", "ms_per_step_max", "added_ms_vs_fastest"]))
-    print("saved", save("env_throughput", payload))
+    print("saved", save("env_throughput" + (f"-{args.out_suffix}" if args.out_suffix else ""), payload))
 
 
 if __name__ == "__main__":

@@ -5,10 +5,13 @@
 One row per finished run: experiment, action space, seed, the seeds it was batched with,
 the cards and commits of its segments, env steps, training wall time (the process's, which
 batched seeds share), env steps per second of its batch (all the batch's env steps over
-that wall time), the final evaluation's success rate, and whether it trained under the
-task's current revision (a pick run from before the guided-start fix is not part of the
-study). The totals: device hours per card, and the same projected to one H100 at the
-H100's measured batch throughput.
+that wall time), where that wall time went (from the run's ``metrics.csv``: the start-up
+before the first evaluation row, i.e. compilation and the step-0 evaluation, and the batch's
+training-only rate, brax's ``sps``, which leaves the evaluations out), the final
+evaluation's success rate, and whether it trained under the task's current revision (a pick
+run from before the guided-start fix is not part of the study). The totals: device hours
+per card, and the study projected to one H100 at the H100's measured batch rates: as
+trained, without the start-up, and training alone.
 """
 
 from __future__ import annotations
@@ -28,7 +31,22 @@ STUDY = {"fig-pick-sim": 15_114_240, "fig-push-sim": 20_090_880}
 SEEDS = range(10)
 SPACES = ("joint_velocity", "joint_position_increment", "ee_pose_increment", "ee_pose_velocity")
 COLUMNS = ("experiment", "action_space", "seed", "seed_batch", "cards", "commits", "env_steps", "training_wall_s",
-           "batch_env_steps_per_s", "final_success", "final_return", "task_revision", "in_study")
+           "batch_env_steps_per_s", "startup_s", "batch_train_env_steps_per_s", "final_success", "final_return", "task_revision", "in_study")
+
+
+def wall_parts(metrics_csv: Path, batch: int) -> tuple[object, object]:
+    """(start-up seconds, the batch's training-only env steps/s) from a run's ``metrics.csv``:
+    the ``wall_s`` of its step-0 row (compilation and the first evaluation) and ``batch`` x
+    the last row's ``sps`` (brax's rate over the training steps alone); "" where the file or
+    the column is missing (a record from before they were written)."""
+    try:
+        with metrics_csv.open(newline="") as f:
+            recs = list(csv.DictReader(f))
+    except OSError:
+        return "", ""
+    start = next((r.get("wall_s") for r in recs if r.get("step") == "0"), "")
+    sps = recs[-1].get("sps", "") if recs else ""
+    return (round(float(start), 1) if start else ""), (round(batch * float(sps)) if sps else "")
 
 
 def rows(records: Path) -> list[dict]:
@@ -46,6 +64,7 @@ def rows(records: Path) -> list[dict]:
         revision = int(m.get("task_revision", 0))
         current = reg.get("task", m["config"]["task"]["kind"]).revision
         fe = m.get("final_evaluation") or {}
+        startup, train_rate = wall_parts(path.parent / "metrics.csv", len(batch))
         out.append({
             "experiment": m["experiment"], "action_space": m["action_space"], "seed": m["seed"],
             "seed_batch": " ".join(map(str, batch)),
@@ -53,6 +72,7 @@ def rows(records: Path) -> list[dict]:
             "commits": " ".join(dict.fromkeys(str(s.get("git_sha") or "")[:9] for s in segs)),
             "env_steps": int(m.get("env_steps") or 0), "training_wall_s": round(wall, 1),
             "batch_env_steps_per_s": round(len(batch) * int(m.get("env_steps") or 0) / wall) if wall else "",
+            "startup_s": startup, "batch_train_env_steps_per_s": train_rate,
             "final_success": "" if fe.get("success_rate") is None else round(float(fe["success_rate"]), 4),
             "final_return": "" if fe.get("return_mean") is None else round(float(fe["return_mean"]), 3), "task_revision": revision,
             "in_study": int(revision == current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
@@ -152,17 +172,55 @@ def study_page(table: list[dict], t: dict) -> str:
         lines += [f"| {card} | {s / 3600:.2f} |" for card, s in t["device_s_per_card"].items()]
     else:
         lines.append("No run of the study has finished yet.")
-    h100 = [float(r["batch_env_steps_per_s"]) for r in table if r["in_study"] and r["cards"].startswith("NVIDIA H100")
+    h100 = [r for r in table if r["in_study"] and r["cards"].startswith("NVIDIA H100")
             and len(r["seed_batch"].split()) > 1 and r["batch_env_steps_per_s"] != ""]
     lines.append("")
     if h100:
-        rate = sorted(h100)[len(h100) // 2]
-        total = sum(STUDY.values()) * len(SPACES) * len(SEEDS)  # env steps of the whole study
-        lines.append(f"At the median batched H100 rate of the ledger ({rate:,.0f} env steps/s, training wall time "
-                     f"including evaluations) the whole study is {total / rate / 3600:.1f} H100-hours (goal: 4).")
+        lines += h100_projection(h100)
     else:
         lines.append("No batched run on an H100 is in the ledger yet, so no H100 projection is made.")
     return "\n".join(lines) + "\n"
+
+
+#: the study's goal on one H100, hours
+GOAL_H100_HOURS = 4.0
+
+
+def h100_projection(runs: list[dict]) -> list[str]:
+    """The study's H100-hours at the median batched H100 run's rates: as trained (wall time),
+    without its start-up, and training alone; and what rate the goal needs."""
+    run = sorted(runs, key=lambda r: float(r["batch_env_steps_per_s"]))[len(runs) // 2]
+    total = sum(STUDY.values()) * len(SPACES) * len(SEEDS)  # env steps of the whole study
+    wall, rate = float(run["training_wall_s"]), float(run["batch_env_steps_per_s"])
+    steps = int(run["env_steps"]) * len(run["seed_batch"].split())  # the batch's env steps
+    need = total / (GOAL_H100_HOURS * 3600)
+    out = [f"The median batched H100 run ({run['experiment']} {run['action_space']}, seeds {run['seed_batch']}, "
+           f"{wall:,.0f} s of wall time for {steps / 1e6:.1f}M env steps) projects the whole study "
+           f"({total / 1e6:,.0f}M env steps) to one H100:", "",
+           "| rate of that batch | env steps/s | study on one H100 [h] |", "|---|---:|---:|",
+           f"| as trained (wall time: start-up, training, evaluations) | {rate:,.0f} | {total / rate / 3600:.1f} |"]
+    if run["startup_s"] != "":
+        r2 = steps / (wall - float(run["startup_s"]))
+        out.append(f"| without the start-up ({float(run['startup_s']):.0f} s: compilation, step-0 evaluation) "
+                   f"| {r2:,.0f} | {total / r2 / 3600:.1f} |")
+    if run["batch_train_env_steps_per_s"] != "":
+        r3 = float(run["batch_train_env_steps_per_s"])
+        out.append(f"| training alone (brax's `sps`: no start-up, no evaluations) | {r3:,.0f} | {total / r3 / 3600:.1f} |")
+    out += ["", f"The goal, {GOAL_H100_HOURS:g} H100-hours, needs {need:,.0f} env steps/s as trained: "
+            f"{need / rate:.2f}x this batch's rate."]
+    if run["batch_train_env_steps_per_s"] != "":
+        out[-1] += (f" Even with no start-up and no evaluations it would need "
+                    f"{need / float(run['batch_train_env_steps_per_s']):.2f}x its training rate.")
+    out += ["", "What moves it: the start-up is paid once per batch, so more seeds per batch (K = 8 or 10 where "
+            "the card's memory allows) divide it, and a persistent JAX compilation cache on the training host "
+            "removes most of it; the evaluations (every 1.68M env steps and the final one) and the training "
+            "step's compilation, which falls in the first interval, are the gap between the last two rows; more seeds "
+            "per batch also raise the training rate itself (on an H200: one seed 50.8k, 4 seeds 77.3k env steps/s, "
+            "[measurements.md](measurements.md)). The rest is the training step: in its H100 profile "
+            "([measurements.md](measurements.md)) the env step (physics, render, randomization) takes 153 ms and "
+            "the networks' forward and backward passes 170 ms of 400 ms; bfloat16 would cut the latter but changes "
+            "the paper's numerics, so the study does not use it."]
+    return out
 
 
 def main(argv=None) -> int:

@@ -62,6 +62,17 @@ def test_timed_feeds_each_step_its_own_action(env_throughput):
     assert len(seen) == 4 and all(a is actions[0] for a in seen)
 
 
+def test_state_difference_names_the_leaf_of_the_largest_difference(env_throughput):
+    """The graph-mode comparison says how far two states differ and in which field, so an
+    integer index that differs by thousands is not read as a physics difference."""
+    a = {"qpos": np.array([0.0, 1.0]), "contact": {"geom": np.array([3, 4], dtype=np.int32)}}
+    b = {"qpos": np.array([0.0, 1.5]), "contact": {"geom": np.array([3, 9], dtype=np.int32)}}
+    assert env_throughput.state_difference(a, a) == (0.0, "")
+    assert env_throughput.state_difference(a, b) == (5.0, "['contact']['geom']")
+    nan = {"qpos": np.array([np.nan, 1.0]), "contact": {"geom": np.array([3, 4], dtype=np.int32)}}
+    assert env_throughput.state_difference(a, nan) == (float("inf"), "['qpos']")
+
+
 def test_compare_order_alternates_so_no_space_always_runs_first(env_throughput):
     order = env_throughput.compare_order(["a", "b"], repeats=3)
     assert len(order) == 3 * 2 * 2  # every (space, actions) pair once a round
@@ -248,17 +259,31 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
 
     for s in (0, 1, 2, 3):
         run("fig-pick-sim", "joint_velocity", s, [0, 1, 2, 3], 1, 15_114_240)
+    for s in (0, 1):  # a batch on an H100 with its metrics.csv: the projection's run
+        run("fig-pick-sim", "joint_position_increment", s, [0, 1], 1, 15_114_240, card="NVIDIA H100 80GB HBM3", wall=600.0)
+        (root / "fig-pick-sim" / "train" / "joint_position_increment" / f"seed{s}" / "metrics.csv").write_text(
+            "step,wall_s,sps\n0,150.0,\n7557120,400.0,60000.0\n15114240,590.0,63000.0\n")
     run("fig-pick-sim", "ee_pose_increment", 0, None, None, 15_114_240)  # revision 0: not the study's
     run("fig-push-sim", "joint_velocity", 0, None, None, 20_090_880, card="NVIDIA H100 80GB HBM3", wall=700.0)
     table = ledger.rows(root)
-    assert len(table) == 6 and sum(r["in_study"] for r in table) == 5
+    assert len(table) == 8 and sum(r["in_study"] for r in table) == 7
     t = ledger.totals(table)
-    assert t["device_s_per_card"] == {"NVIDIA H200": 900.0, "NVIDIA H100 80GB HBM3": 700.0}
-    assert t["runs_done"] == 5 and t["runs_left"] == 75
+    assert t["device_s_per_card"] == {"NVIDIA H200": 900.0, "NVIDIA H100 80GB HBM3": 600.0 + 700.0}
+    assert t["runs_done"] == 7 and t["runs_left"] == 73
     v = next(r for r in table if r["action_space"] == "joint_velocity" and r["experiment"] == "fig-pick-sim")
     assert v["batch_env_steps_per_s"] == round(4 * 15_114_240 / 900.0)
+    dq = next(r for r in table if r["action_space"] == "joint_position_increment")
+    # where the wall time went: the step-0 row's wall_s, and 2 seeds x the last row's sps
+    assert dq["startup_s"] == 150.0 and dq["batch_train_env_steps_per_s"] == 126_000
+    push = next(r for r in table if r["experiment"] == "fig-push-sim")
+    assert push["startup_s"] == "" and push["batch_train_env_steps_per_s"] == ""  # no metrics.csv
     page = ledger.study_page(table, t)
-    assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "75 left" in page
+    assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "73 left" in page
+    total = 40 * (15_114_240 + 20_090_880)  # the H100 projection: the dq batch, the only batched H100 run
+    rate = round(2 * 15_114_240 / 600.0)
+    assert f"| as trained (wall time: start-up, training, evaluations) | {rate:,} | {total / rate / 3600:.1f} |" in page
+    assert f"| {2 * 15_114_240 / 450.0:,.0f} | {total / (2 * 15_114_240 / 450.0) / 3600:.1f} |" in page  # 600 - 150 s
+    assert f"| training alone (brax's `sps`: no start-up, no evaluations) | 126,000 | {total / 126_000 / 3600:.1f} |" in page
 
 
 def test_twin_profile_parts_are_exclusive(monkeypatch):
@@ -392,11 +417,14 @@ def test_train_profile_categories_and_scopes():
 def test_state_difference_of_two_env_states(env_throughput):
     """The graph-mode comparison: 0.0 for equal trees (NaN where both are NaN), the largest
     absolute difference otherwise, inf for a NaN on one side or a different structure."""
+    def diff(x, y):
+        return env_throughput.state_difference(x, y)[0]
+
     a = {"q": np.array([1.0, np.nan, 3.0]), "n": np.array([2, 4], np.int32), "flag": np.array([True])}
     same = {"q": np.array([1.0, np.nan, 3.0]), "n": np.array([2, 4], np.int32), "flag": np.array([True])}
-    assert env_throughput.state_difference(a, same) == 0.0
-    assert env_throughput.state_difference(a, {**same, "q": np.array([1.0, np.nan, 3.5])}) == 0.5
-    assert env_throughput.state_difference(a, {**same, "n": np.array([2, 7], np.int32)}) == 3.0
-    assert env_throughput.state_difference(a, {**same, "q": np.array([1.0, 2.0, 3.0])}) == float("inf")
-    assert env_throughput.state_difference(a, {"q": a["q"]}) == float("inf")
-    assert env_throughput.state_difference(a, {**same, "q": np.zeros(4)}) == float("inf")
+    assert diff(a, same) == 0.0
+    assert diff(a, {**same, "q": np.array([1.0, np.nan, 3.5])}) == 0.5
+    assert diff(a, {**same, "n": np.array([2, 7], np.int32)}) == 3.0
+    assert diff(a, {**same, "q": np.array([1.0, 2.0, 3.0])}) == float("inf")
+    assert diff(a, {"q": a["q"]}) == float("inf")
+    assert diff(a, {**same, "q": np.zeros(4)}) == float("inf")

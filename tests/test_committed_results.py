@@ -106,15 +106,45 @@ def test_committed_table_report_holds_trials_of_the_shipped_policies(exp, tmp_pa
         f"docs/reports/{exp}/report/ does not match its trials ({fresh})")
 
 
+#: the README's column names of the four spaces
+SHORT = {"ee_pose_increment": "dx", "ee_pose_velocity": "xdot", "joint_position_increment": "dq", "joint_velocity": "v"}
+
+
+def _study_final_success(space: str) -> list[float]:
+    """The final evaluations' success rates of the pick runs of ``space`` trained under the
+    task's current revision (the ten-seed study's runs)."""
+    from actionbench.core.registry import get_registry
+    from actionbench.plugins.training.final_eval import read_final_eval
+
+    current = get_registry().get("task", "PandaPickCuboid").revision
+    out = []
+    for run in sorted((RECORDS / "fig-pick-sim" / "train" / space).glob("seed*")):
+        manifest = json.loads((run / "manifest.json").read_text())
+        fe = read_final_eval(run)
+        if fe is not None and int(manifest.get("task_revision", 0)) == current:
+            out.append(fe["pooled"]["success"]["rate"])
+    return out
+
+
 def test_readme_pick_success_row_is_the_committed_final_evaluation():
-    """The README's pick sim row quotes the final evaluation committed beside the figure report."""
+    """The README's pick sim row quotes, per action space, the median final evaluation of the
+    study's runs under the current pick rule where there are any, else the final evaluation of
+    the shipped policy committed beside the figure report."""
+    import statistics
+
     row = next(line for line in (ROOT / "README.md").read_text().splitlines()
                if line.startswith("| pick, sim success") and "final evaluation" in line)
     quoted = [float(cell.split()[0]) for cell in row.strip("|").split("|")[1:5]]  # dx, xdot, dq, v
     summaries = json.loads((REPORTS / "fig-pick-sim" / "final-eval" / "final-eval.json").read_text())
     rate = {s["action_space"]: s["pooled"]["success"]["rate"] for s in summaries}
     order = ["ee_pose_increment", "ee_pose_velocity", "joint_position_increment", "joint_velocity"]
-    assert quoted == [round(rate[a], 3) for a in order], (quoted, rate)
+    expected = []
+    for a in order:
+        study = _study_final_success(a)
+        expected.append(round(statistics.median(study) if study else rate[a], 3))
+        if study:  # the row says how many seeds that median stands on
+            assert f"{SHORT[a]}: median of {len(study)} seeds" in row, (a, row)
+    assert quoted == expected, (quoted, expected)
 
 
 @pytest.mark.parametrize("exp", ["fig-pick-sim", "fig-push-sim"])
