@@ -129,8 +129,12 @@ host whose jobs may be pre-empted, `benchmarks/gpu/bg.sh` runs the training in t
 and `benchmarks/gpu/ingest.py` brings finished runs into `docs/runs/` ([gpu.md](gpu.md)). K
 trades speed against the length of one uninterrupted job: on an H200, 1024 envs per seed,
 float32 with the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
-([measurements.md](measurements.md)); a batch of 4 pick seeds (60.5M env steps) is then about
-15 minutes of training plus compilation and evaluations.
+([measurements.md](measurements.md)). On an H100, a batch of 4 pick seeds (60.5M env steps)
+took 1,205 s of wall time, about 20 minutes: 67.6k env steps/s while training, 159 s of
+start-up before the first evaluation and about 11 s per evaluation (the table under "Device
+time" splits it). With the host's setup (`benchmarks/gpu/setup.sh`) that is about 22 minutes:
+on a batch-job host whose jobs may last 30 minutes, one such batch fits, a batch of 5 (about
+25 minutes) barely does, and anything longer resumes from its checkpoints in the next job.
 
 ## The two seeds of the tables
 
