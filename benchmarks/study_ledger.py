@@ -1,6 +1,7 @@
 """The ten-seed study's ledger, rebuilt from the training records' manifests.
 
-    python benchmarks/study_ledger.py     # docs/runs/seed0 -> docs/runs/study.csv and docs/study.md, prints the totals
+    python benchmarks/study_ledger.py            # docs/runs/seed0 -> docs/runs/study.csv and docs/study.md, prints the totals
+    python benchmarks/study_ledger.py --next 4   # also prints the train.sh command of the next batch of 4 seeds
 
 One row per finished run: experiment, action space, seed, the seeds it was batched with,
 the cards and commits of its segments, env steps, training wall time (the process's, which
@@ -111,7 +112,9 @@ each pair are chosen for the twin and robot tables. Pick runs count only under t
 current pick rule (task revision 1: guided starts as the reference code has them).
 
 The ledger `docs/runs/study.csv` (one row per finished run) and this page are written by
-`python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`.
+`python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`; with `--next K` it
+also prints the `benchmarks/gpu/train.sh` command of the next batch of K seeds (pick before
+push, and the action space with the fewest seeds first, so the spaces stay even).
 
 ## Running it
 
@@ -227,12 +230,42 @@ def h100_projection(runs: list[dict]) -> list[str]:
     return out
 
 
+#: train.sh's STEPS per experiment: the paper's lengths, which the trainer rounds up to whole epochs
+PAPER_STEPS = {"fig-pick-sim": 15_000_000, "fig-push-sim": 20_000_000}
+
+
+def next_batch(table: list[dict], k: int) -> tuple[str, str, list[int]] | None:
+    """The study's next batch of up to ``k`` seeds: pick before push (the main table needs
+    pick), and within an experiment the action space with the fewest finished seeds (ties in
+    the order of SPACES), so that every space has as many seeds as the others as soon as
+    possible; its lowest missing seeds. None once the study is complete."""
+    if k < 1:
+        raise ValueError(f"--next: a batch has at least one seed, not {k}")
+    done = {(r["experiment"], r["action_space"], int(r["seed"])) for r in table if r["in_study"]}
+    for e in STUDY:
+        left = {a: [s for s in SEEDS if (e, a, s) not in done] for a in SPACES}
+        open_spaces = [a for a in SPACES if left[a]]
+        if open_spaces:
+            a = min(open_spaces, key=lambda a: (len(SEEDS) - len(left[a]), SPACES.index(a)))
+            return e, a, left[a][:k]
+    return None
+
+
+def batch_command(e: str, a: str, seeds: list[int]) -> str:
+    return (f"EXP={e} SPACES={a} SEEDS=\"{' '.join(map(str, seeds))}\" BATCH_SEEDS={len(seeds)} "
+            f"STEPS={PAPER_STEPS[e]} BUDGET_S=<seconds> bash benchmarks/gpu/train.sh")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--records", type=Path, default=ROOT / "docs" / "runs" / "seed0")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runs" / "study.csv")
     ap.add_argument("--page", type=Path, default=ROOT / "docs" / "study.md")
+    ap.add_argument("--next", type=int, default=None, metavar="K",
+                    help="also print the train.sh command of the study's next batch of up to K seeds")
     args = ap.parse_args(argv)
+    if args.next is not None and args.next < 1:
+        ap.error(f"--next: a batch has at least one seed, not {args.next}")
     from actionbench.core.provenance import atomic_write_text
 
     table = rows(args.records)
@@ -247,6 +280,9 @@ def main(argv=None) -> int:
     for card, s in t["device_s_per_card"].items():
         print(f"  training on {card}: {s / 3600:.2f} h")
     print(f"  left: {t['runs_left']} runs, {t['env_steps_left'] / 1e6:.0f}M env steps")
+    if args.next is not None:
+        nxt = next_batch(table, args.next)
+        print("next batch: " + (batch_command(*nxt) if nxt else "none, the study is complete"))
     return 0
 
 

@@ -286,6 +286,29 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
     assert f"| training alone (brax's `sps`: no start-up, no evaluations) | 126,000 | {total / 126_000 / 3600:.1f} |" in page
 
 
+def test_study_next_batch_fills_the_spaces_evenly_pick_first():
+    ledger = _load("study_ledger")
+
+    def done(*runs):
+        return [{"experiment": e, "action_space": a, "seed": s, "in_study": 1} for e, a, s in runs]
+
+    assert ledger.next_batch([], 4) == ("fig-pick-sim", "joint_velocity", [0, 1, 2, 3])
+    v4 = done(*[("fig-pick-sim", "joint_velocity", s) for s in range(4)])
+    # v has 4 seeds: the next batch goes to the first space with fewer, not to v's seeds 4-7
+    assert ledger.next_batch(v4, 4) == ("fig-pick-sim", "joint_position_increment", [0, 1, 2, 3])
+    # a run outside the study (an older task revision) does not count as done
+    old = [{**r, "in_study": 0} for r in done(("fig-pick-sim", "joint_position_increment", 0))]
+    assert ledger.next_batch(v4 + old, 2) == ("fig-pick-sim", "joint_position_increment", [0, 1])
+    pick = done(*[("fig-pick-sim", a, s) for a in ledger.SPACES for s in range(10)])
+    push0 = done(*[("fig-push-sim", a, 0) for a in ledger.SPACES])
+    assert ledger.next_batch(pick + push0, 5) == ("fig-push-sim", "joint_velocity", [1, 2, 3, 4, 5])
+    assert ledger.next_batch(pick + done(*[("fig-push-sim", a, s) for a in ledger.SPACES for s in range(10)]), 4) is None
+    cmd = ledger.batch_command("fig-push-sim", "joint_velocity", [1, 2])
+    assert cmd.startswith('EXP=fig-push-sim SPACES=joint_velocity SEEDS="1 2" BATCH_SEEDS=2 STEPS=20000000 ')
+    with pytest.raises(ValueError, match="--next"):
+        ledger.next_batch([], 0)
+
+
 def test_twin_profile_parts_are_exclusive(monkeypatch):
     """A timed call inside another (a frame a policy call renders) counts for its own part only,
     so the parts of ``benchmarks/twin_profile.py``'s table add up to the wall time."""
