@@ -248,7 +248,7 @@ def main(argv=None):
             row["error"] = f"{type(e).__name__}: {str(e).splitlines()[0][:300]}"
             print(f"graph mode {row['graph_mode']} at {n} worlds failed: {row['error']}", flush=True)
             rows.append(row)
-            del env, st
+            env = st = None  # let the failed mode's buffers go before the next one
             continue
         row.update(env_steps_per_s=n * args.steps / dt, setup_s=time.perf_counter() - t0 - dt)
         if (n, render) not in first_state:

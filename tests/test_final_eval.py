@@ -51,7 +51,11 @@ def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
                                    "--set", "ppo.eval_episode_steps=5", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     (s,) = json.loads((tmp_path / "final-eval.json").read_text())
-    assert s["worlds"] == 2 and s["seed"] == 0 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
+    from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
+
+    shipped_seed = read_meta(shipped_policy_path("PandaPickCuboid", "joint_velocity"))["source"]["seed"]
+    assert s["seed"] == shipped_seed  # read from the policy, as no --seed was given
+    assert s["worlds"] == 2 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
     assert s["pooled"]["metrics"]["episode_length"]["mean"] <= 5
     assert s["eval_indices"] == list(F.FINAL_EVAL_INDICES)
     assert not math.isnan(s["pooled"]["metrics"]["episode_length"]["mean"])
