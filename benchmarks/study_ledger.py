@@ -132,8 +132,8 @@ host whose jobs may be pre-empted, `benchmarks/gpu/bg.sh` runs the training in t
 and `benchmarks/gpu/ingest.py` brings finished runs into `docs/runs/` ([gpu.md](gpu.md)). K
 trades speed against the length of one uninterrupted job: on an H200, 1024 envs per seed,
 float32 with the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
-([measurements.md](measurements.md)). On an H100, a batch of 4 pick seeds (60.5M env steps)
-took 1,205 s of wall time, about 20 minutes: 67.6k env steps/s while training, 159 s of
+([measurements.md](measurements.md)). On an H100 (2026-12-22, commit c4edf33: pick v seeds 0-3), a batch of
+4 pick seeds (60.5M env steps) took 1,205 s of wall time, about 20 minutes: 67.6k env steps/s while training, 159 s of
 start-up before the first evaluation and about 11 s per evaluation (the table under "Device
 time" splits it). With the host's setup (`benchmarks/gpu/setup.sh`) that is about 22 minutes:
 on a batch-job host whose jobs may last 30 minutes, one such batch fits, a batch of 5 (about
