@@ -153,3 +153,18 @@ def test_figure_report_index_links_its_final_evaluation(exp):
     assert "](final-eval/final-eval.md)" in (REPORTS / exp / "index.md").read_text(), (
         f"docs/reports/{exp}/index.md does not link final-eval/ (actionbench report {exp} --results docs/runs/seed0 "
         f"--partial --out docs/reports/{exp})")
+
+
+def test_committed_study_ledger_is_current(tmp_path):
+    """docs/runs/study.csv and docs/study.md are what ``benchmarks/study_ledger.py`` writes from
+    the committed records: a run ingested without rebuilding the ledger fails here."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("study_ledger", ROOT / "benchmarks" / "study_ledger.py")
+    ledger = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ledger)
+    assert ledger.main(["--records", str(RECORDS), "--out", str(tmp_path / "study.csv"),
+                        "--page", str(tmp_path / "study.md")]) == 0
+    fix = "python benchmarks/study_ledger.py"
+    assert (tmp_path / "study.csv").read_text() == (ROOT / "docs" / "runs" / "study.csv").read_text(), fix
+    assert (tmp_path / "study.md").read_text() == (ROOT / "docs" / "study.md").read_text(), fix
