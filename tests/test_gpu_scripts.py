@@ -109,6 +109,7 @@ def test_ingest_replaces_records_keeps_the_old_ones_ships_and_parks_unfinished_r
     assert any(line.startswith("unfinished") and "at 3,000,000 env steps" in line for line in lines), lines
     assert not (repo / "docs" / "runs" / "seed0" / "fig-pick-sim" / "train" / "joint_velocity").exists()
     assert any(line.startswith("next: actionbench report fig-pick-sim") for line in lines)
+    assert any(line.startswith("next: python benchmarks/study_ledger.py") for line in lines)
 
 
 def test_pack_splits_a_batch_of_checkpoints_into_returnable_parts_and_ingest_joins_them(tmp_path):

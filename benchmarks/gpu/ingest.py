@@ -125,6 +125,7 @@ def ingest(tarball: Path, why: str, ship: bool, force: bool, repo: Path = REPO, 
     for exp in sorted(set(done)):
         lines.append(f"next: actionbench report {exp} --results docs/runs/seed0 --partial --out docs/reports/{exp}")
     if done:
+        lines.append("next: python benchmarks/study_ledger.py   # docs/runs/study.csv and docs/study.md")
         lines.append("next: actionbench report fig-collision-jerk --results docs/runs/seed0 --partial --out docs/reports/fig-collision-jerk")
         if ship:
             lines.append("next: actionbench reproduce table-real-pick --out docs/reports   # and table-real-push for push policies")
