@@ -110,6 +110,17 @@ bfloat16. Every run ends with its final evaluation (`final_eval.json`: determini
 seed's held-out worlds, free starts, 2 x 1024 episodes), by which the two best seeds of
 each pair are chosen for the twin and robot tables. Pick runs count only under the
 current pick rule (task revision 1: guided starts as the reference code has them).
+Push has no guided starts, and its four seed-0 runs count: they were trained with the paper's
+networks at commits 110d691 (v), b50098f (dq) and 343c78a (dx, xdot), and a small CPU training
+run of each at its commit and at f26da53 (2026-12-22), the paper's networks pinned, writes the same
+`metrics.csv`, every loss, reward and evaluation equal to the last digit
+(`python benchmarks/probes/training_unchanged.py 110d691 --experiment fig-push-sim`, the same
+with `b50098f --action-space joint_position_increment` and `343c78a --action-space
+ee_pose_increment --action-space ee_pose_velocity`; JSON `training_unchanged-*` in
+`benchmarks/results/`). Between them and the later seeds only the encoders' implementation
+differs (the exact rewrites: the same function, other rounding) and a final evaluation follows
+training: the seed-0 runs have no `final_eval.json` and are ranked by their last periodic
+evaluation.
 
 The ledger `docs/runs/study.csv` (one row per finished run) and this page are written by
 `python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`; with `--next K` it

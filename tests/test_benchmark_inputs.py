@@ -309,6 +309,19 @@ def test_study_next_batch_fills_the_spaces_evenly_pick_first():
         ledger.next_batch([], 0)
 
 
+def test_training_unchanged_compares_what_was_computed_not_how_long_it_took(tmp_path):
+    probe = _load("training_unchanged", "benchmarks/probes")
+    old, new = tmp_path / "old.csv", tmp_path / "new.csv"
+    old.write_text("step,wall_s,sps,training/total_loss,eval/episode_reward\n0,12.5,,1.0,0.3\n40,40.1,2.0,0.9,0.4\n")
+    new.write_text("step,wall_s,sps,training/total_loss,eval/episode_reward,eval/guided_episodes\n"
+                   "0,11.0,,1.0,0.3,0\n40,38.0,2.2,0.9,0.4,0\n")
+    same = probe.compare_metrics(old, new)
+    assert same["differences"] == [] and same["common_columns"] == 3 and same["only_new"] == ["eval/guided_episodes"]
+    new.write_text("step,wall_s,sps,training/total_loss,eval/episode_reward\n0,12.5,,1.0,0.3\n40,40.1,2.0,0.90000004,0.4\n")
+    assert probe.compare_metrics(old, new)["differences"] == [
+        {"row": 1, "column": "training/total_loss", "old": "0.9", "new": "0.90000004"}]
+
+
 def test_twin_profile_parts_are_exclusive(monkeypatch):
     """A timed call inside another (a frame a policy call renders) counts for its own part only,
     so the parts of ``benchmarks/twin_profile.py``'s table add up to the wall time."""
