@@ -40,14 +40,15 @@ def wall_parts(metrics_csv: Path, batch: int) -> tuple[object, object]:
     the ``wall_s`` of its step-0 row (compilation and the first evaluation) and ``batch`` x
     the last row's ``sps`` (brax's rate over the training steps alone); "" where the file or
     the column is missing (a record from before they were written)."""
+    from actionbench.plugins.training.run import read_metrics_csv
+
     try:
-        with metrics_csv.open(newline="") as f:
-            recs = list(csv.DictReader(f))
+        recs = read_metrics_csv(metrics_csv)
     except OSError:
         return "", ""
-    start = next((r.get("wall_s") for r in recs if r.get("step") == "0"), "")
-    sps = recs[-1].get("sps", "") if recs else ""
-    return (round(float(start), 1) if start else ""), (round(batch * float(sps)) if sps else "")
+    start = next((r.get("wall_s") for r in recs if r.get("step") == 0), None)
+    sps = recs[-1].get("sps") if recs else None
+    return ("" if start is None else round(start, 1)), ("" if sps is None else round(batch * sps))
 
 
 def rows(records: Path) -> list[dict]:
@@ -221,14 +222,13 @@ def h100_projection(runs: list[dict]) -> list[str]:
         r2 = steps / (wall - float(run["startup_s"]))
         out.append(f"| without the start-up ({float(run['startup_s']):.0f} s: compilation, step-0 evaluation) "
                    f"| {r2:,.0f} | {total / r2 / 3600:.1f} |")
-    if run["batch_train_env_steps_per_s"] != "":
-        r3 = float(run["batch_train_env_steps_per_s"])
+    r3 = None if run["batch_train_env_steps_per_s"] == "" else float(run["batch_train_env_steps_per_s"])
+    if r3 is not None:
         out.append(f"| training alone (brax's `sps`: no start-up, no evaluations) | {r3:,.0f} | {total / r3 / 3600:.1f} |")
     out += ["", f"The goal, {GOAL_H100_HOURS:g} H100-hours, needs {need:,.0f} env steps/s as trained: "
             f"{need / rate:.2f}x this batch's rate."]
-    if run["batch_train_env_steps_per_s"] != "":
-        out[-1] += (f" Even with no start-up and no evaluations it would need "
-                    f"{need / float(run['batch_train_env_steps_per_s']):.2f}x its training rate.")
+    if r3 is not None:
+        out[-1] += f" Even with no start-up and no evaluations it would need {need / r3:.2f}x its training rate."
     out += ["", "What moves it: the start-up is paid once per batch, so more seeds per batch (K = 8 or 10 where "
             "the card's memory allows) divide it, and a persistent JAX compilation cache on the training host "
             "removes most of it; the evaluations (every 1.68M env steps and the final one) and the training "

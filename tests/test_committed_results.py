@@ -106,24 +106,13 @@ def test_committed_table_report_holds_trials_of_the_shipped_policies(exp, tmp_pa
         f"docs/reports/{exp}/report/ does not match its trials ({fresh})")
 
 
-#: the README's column names of the four spaces
-SHORT = {"ee_pose_increment": "dx", "ee_pose_velocity": "xdot", "joint_position_increment": "dq", "joint_velocity": "v"}
-
-
 def _study_final_success(space: str) -> list[float]:
     """The final evaluations' success rates of the pick runs of ``space`` trained under the
-    task's current revision (the ten-seed study's runs)."""
-    from actionbench.core.registry import get_registry
-    from actionbench.plugins.training.final_eval import read_final_eval
+    task's current revision (the ten-seed study's runs), as the seed ranking reads them."""
+    from actionbench.plugins.report.seed_rank import FINAL_EVAL, rank_runs
 
-    current = get_registry().get("task", "PandaPickCuboid").revision
-    out = []
-    for run in sorted((RECORDS / "fig-pick-sim" / "train" / space).glob("seed*")):
-        manifest = json.loads((run / "manifest.json").read_text())
-        fe = read_final_eval(run)
-        if fe is not None and int(manifest.get("task_revision", 0)) == current:
-            out.append(fe["pooled"]["success"]["rate"])
-    return out
+    ranked, _ = rank_runs(RECORDS, "fig-pick-sim", space)
+    return [s.success_rate for s in ranked if s.current_revision and s.basis == FINAL_EVAL]
 
 
 def test_readme_pick_success_row_is_the_committed_final_evaluation():
@@ -131,6 +120,8 @@ def test_readme_pick_success_row_is_the_committed_final_evaluation():
     study's runs under the current pick rule where there are any, else the final evaluation of
     the shipped policy committed beside the figure report."""
     import statistics
+
+    from actionbench.core.registry import get_registry
 
     row = next(line for line in (ROOT / "README.md").read_text().splitlines()
                if line.startswith("| pick, sim success") and "final evaluation" in line)
@@ -143,7 +134,8 @@ def test_readme_pick_success_row_is_the_committed_final_evaluation():
         study = _study_final_success(a)
         expected.append(round(statistics.median(study) if study else rate[a], 3))
         if study:  # the row says how many seeds that median stands on
-            assert f"{SHORT[a]}: median of {len(study)} seeds" in row, (a, row)
+            symbol = get_registry().get("action_space", a).symbol  # the README's column names
+            assert f"{symbol}: median of {len(study)} seeds" in row, (a, row)
     assert quoted == expected, (quoted, expected)
 
 
