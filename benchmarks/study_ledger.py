@@ -257,7 +257,7 @@ def next_batch(table: list[dict], k: int) -> tuple[str, str, list[int]] | None:
         left = {a: [s for s in SEEDS if (e, a, s) not in done] for a in SPACES}
         open_spaces = [a for a in SPACES if left[a]]
         if open_spaces:
-            a = min(open_spaces, key=lambda a: (len(SEEDS) - len(left[a]), SPACES.index(a)))
+            a = max(open_spaces, key=lambda a: len(left[a]))  # the first of the most seeds left
             return e, a, left[a][:k]
     return None
 
