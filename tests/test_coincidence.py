@@ -24,18 +24,36 @@ def _run(space, values, seed=0, metric="eval/episode_reward"):
     return Run(space, seed, STEPS, {"step": STEPS, metric: np.asarray(values, dtype=float)})
 
 
-def _committed(exp):
+def _committed(exp, records=RECORDS):
     cfg, _ = load_experiment(exp)
-    rep = Report(cfg, None, RECORDS, ROOT / "unused")
+    rep = Report(cfg, None, records, ROOT / "unused")
     rep.allow_partial = True
-    return load_training(cfg, RECORDS, rep)
+    return load_training(cfg, records, rep)
 
 
-def test_the_committed_pick_records_show_the_guided_start_artefact_and_push_none():
-    """The seed-0 pick runs were evaluated with guided starts counted as failures: their
-    success is the reset draw's, the same in several spaces at most evaluations; every other
-    metric, and every push metric, differs between the spaces."""
-    pick = coincidences(_committed("fig-pick-sim"), EVAL_METRICS)
+def _revision0_pick_records(tmp_path: Path) -> Path:
+    """The seed-0 pick runs trained under task revision 0, wherever the repo keeps them now:
+    in the records, or moved aside (docs/runs/superseded/revision1-*) when the study's run of
+    the same seed replaced them."""
+    import json
+
+    homes = [RECORDS, *sorted((ROOT / "docs" / "runs" / "superseded").glob("revision1-*"))]
+    for home in homes:
+        for run in sorted((home / "fig-pick-sim" / "train").glob("*/seed0")):
+            if json.loads((run / "manifest.json").read_text()).get("task_revision", 0) == 0:
+                link = tmp_path / "fig-pick-sim" / "train" / run.parent.name / "seed0"
+                link.parent.mkdir(parents=True, exist_ok=True)
+                link.symlink_to(run, target_is_directory=True)
+    return tmp_path
+
+
+def test_the_committed_pick_records_show_the_guided_start_artefact_and_push_none(tmp_path):
+    """The seed-0 pick runs trained under task revision 0 were evaluated with guided starts
+    counted as failures: their success is the reset draw's, the same in several spaces at most
+    evaluations; every other metric, and every push metric, differs between the spaces."""
+    records = _revision0_pick_records(tmp_path)
+    assert len(list((records / "fig-pick-sim" / "train").iterdir())) == 4  # one per action space
+    pick = coincidences(_committed("fig-pick-sim", records), EVAL_METRICS)
     assert [c.metric for c in pick] == ["eval/episode_success"]
     assert len(pick[0].spaces) >= 3 and pick[0].coincident >= 0.5 * pick[0].compared
     assert coincidences(_committed("fig-push-sim"), EVAL_METRICS) == []
@@ -64,7 +82,7 @@ def test_the_report_warns_of_it(exp, tmp_path, monkeypatch, capsys):
     from actionbench.plugins.report.report import report_command
 
     monkeypatch.chdir(ROOT)
-    report_command(exp, RECORDS, tmp_path / exp, partial=True)
+    report_command(exp, _revision0_pick_records(tmp_path / "records"), tmp_path / exp, partial=True)
     err = capsys.readouterr().err
     assert "eval/episode_success is bit-identical" in err
     assert "eval/episode_success is bit-identical" in (tmp_path / exp / "index.md").read_text()

@@ -50,6 +50,7 @@ def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
     res = CliRunner().invoke(cli, ["final-eval", "fig-pick-sim", "--action-space", "joint_velocity", "--worlds", "2",
                                    "--set", "ppo.eval_episode_steps=5", "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
+    assert "reset key 1 of 2: 2 episodes" in res.output and "reset key 2 of 2" in res.output, res.output
     (s,) = json.loads((tmp_path / "final-eval.json").read_text())
     from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
 

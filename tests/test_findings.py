@@ -56,6 +56,14 @@ def test_a_tie_breaks_an_order():
     assert verdict_of(finding(), finals).text.startswith(F.DOES_NOT_HOLD)
 
 
+def test_a_broken_pair_prints_with_the_decimals_that_tell_its_values_apart():
+    finals = {DX: [0.021], XDOT: [0.008], DQ: [0.0, 0.0, 0.0], V: [0.0034, 0.0034, 0.0034]}
+    v = verdict_of(finding(metric="eval/floor_collision"), finals)
+    assert v.text.startswith(F.DOES_NOT_HOLD) and v.why == "v 0.003 ≥ δq 0.000", v.why
+    finals[DQ] = [0.0034] * 3  # a true tie keeps the table's two decimals
+    assert verdict_of(finding(metric="eval/floor_collision"), finals).why == "v 0.00 ≥ δq 0.00"
+
+
 def test_one_seed_has_no_interval():
     finals = {DX: [300.0], XDOT: [200.0], DQ: [250.0], V: [100.0]}
     assert verdict_of(finding(), finals).text == f"{F.HOLDS} ({F.NO_INTERVAL})"

@@ -37,7 +37,7 @@ gripper calls, torque clipping).
 Writes ``<out>/<ID>/report/ablation-<action space>.{md,tex,csv}`` (one row per variant) and
 ``ablation-<action space>.json`` (each variant's summary and trials, the policy's sha256,
 provenance). CPU: ~10 s per twin trial, ~15 s per sim trial (2 cores). Findings it backs:
-docs/findings.md, "Why xdot, dx and dq lose on the twin".
+docs/findings.md, "Where the sim-to-twin gap comes from".
 """
 
 from __future__ import annotations
@@ -202,7 +202,7 @@ def ablation_table(cfg, space: str, summaries: list[dict], *, manifest: str):
         row["endings"] = ", ".join(f"{k} {n}" for k, n in sorted(s["terminations"].items()))
         rows.append(row)
     notes = [f"{row_label(space)} policy, the protocol's start poses; one difference between the sim backend and "
-             "the twin taken away per row (docs/findings.md, 'Why xdot, dx and dq lose on the twin')."]
+             "the twin taken away per row (docs/findings.md, 'Where the sim-to-twin gap comes from')."]
     return Table(f"ablation-{space}", f"{cfg.id}: sim-to-twin gap of {row_label(space)}, one difference at a time",
                  cols, rows, config_hash(cfg), manifest, notes)
 

@@ -138,7 +138,8 @@ def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, s
         if s is None:
             raise ActionbenchError(f"{path}: the policy does not name its training seed; pass --seed")
         click.echo(f"final evaluation: {experiment_id} {space} seed {s} ({path})", err=True)
-        summary = evaluate_policy_file(cfg, space, path, int(s), num_worlds=worlds)
+        summary = evaluate_policy_file(cfg, space, path, int(s), num_worlds=worlds,
+                                       progress=lambda line: click.echo(line, err=True))
         summary["measured"] = {"device": card_name(), "git_sha": git_sha(),
                                "date": utc_now()}
         summaries.append(summary)

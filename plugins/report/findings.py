@@ -121,7 +121,7 @@ def verdict(finding, values: dict[str, S.Summary], spaces: Sequence[str], digits
     broken = [(a, b) for a, b in pairs if not (values[a].value < values[b].value if up else values[a].value > values[b].value)]
     if broken:
         sign = " ≥ " if up else " ≤ "
-        return _marked(DOES_NOT_HOLD, single, named, "; ".join(shown(a) + sign + shown(b) for a, b in broken))
+        return _marked(DOES_NOT_HOLD, single, named, "; ".join(_pair(a, b, values, sign, digits) for a, b in broken))
     if single:
         return _marked(HOLDS, single, named, "")
     overlap = [(a, b) for a, b in pairs
@@ -129,6 +129,15 @@ def verdict(finding, values: dict[str, S.Summary], spaces: Sequence[str], digits
     if overlap:
         return Verdict(CIS_OVERLAP, "CIs overlap: " + "; ".join(f"{short_label(a)} and {short_label(b)}" for a, b in overlap))
     return Verdict(HOLDS, "")
+
+
+def _pair(a: str, b: str, values: dict[str, S.Summary], sign: str, digits: int) -> str:
+    """'v 0.003 ≥ δq 0.000': a broken pair with as many decimals as it takes (up to 6) for two
+    different values not to print alike, so that the reason never reads as '0.00 ≥ 0.00'."""
+    x, y = values[a].value, values[b].value
+    while digits < 6 and x != y and S.fmt(x, digits) == S.fmt(y, digits):
+        digits += 1
+    return f"{short_label(a)} {S.fmt(x, digits)}{sign}{short_label(b)} {S.fmt(y, digits)}"
 
 
 def _marked(text: str, single: list[str], named: list[str], why: str) -> Verdict:

@@ -111,10 +111,15 @@ def evaluate_trainer_state(trainer, state, model_fields, ctrl_dt: float, **about
     return final_summary(accs, ctrl_dt, **about)
 
 
-def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds: int | None = None) -> dict:
+def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds: int | None = None,
+                         progress=None) -> dict:
     """Final evaluation of an exported policy (or checkpoint) trained on ``cfg`` and
     ``action_space`` with ``seed``: the worlds and keys its training run's final
-    evaluation would use (float16 exported weights run in float32)."""
+    evaluation would use (float16 exported weights run in float32). ``progress(line)``, where
+    given, hears of each reset key as it finishes (each key is one compiled rollout of all
+    worlds, so there is nothing finer to report)."""
+    import time
+
     import jax
     from brax.training.agents.ppo import networks as ppo_networks
 
@@ -134,8 +139,13 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
     env = MJXEnv(spec, n, dr_key=dr_key(int(seed) + EVAL_DR_OFFSET))
     unroll = jax.jit(first_episode_unroll(env, ppo_networks.make_inference_fn(net), n, cfg.ppo.eval_episode_steps))
     eval_key = seed_keys(int(seed))[3]
-    accs = [jax.device_get(unroll(norm, params, jax.random.fold_in(eval_key, i), env.model_fields))
-            for i in FINAL_EVAL_INDICES]
+    accs = []
+    for j, i in enumerate(FINAL_EVAL_INDICES):
+        t0 = time.perf_counter()
+        accs.append(jax.device_get(unroll(norm, params, jax.random.fold_in(eval_key, i), env.model_fields)))
+        if progress is not None:
+            progress(f"  reset key {j + 1} of {len(FINAL_EVAL_INDICES)}: {n} episodes, {time.perf_counter() - t0:.0f} s"
+                     + (" (compilation included)" if j == 0 else ""))
     return final_summary(accs, cfg.robot.ctrl_dt, experiment=cfg.id, action_space=action_space, seed=int(seed),
                          policy=str(path), env_steps=source.get("env_steps"))
 
