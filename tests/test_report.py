@@ -514,6 +514,21 @@ def test_stats_functions():
     assert S.fmt_pm(-0.0001, 0.0, 2) == "0.00 ± 0.00" and S.fmt_pm(math.nan, 1.0, 2) == "–"
 
 
+def test_seed_band_is_the_quartiles_across_seeds_at_the_shared_steps():
+    from actionbench.plugins.report.figures import Run, seed_band
+
+    steps = np.array([0.0, 1e6, 2e6, 3e6])
+    runs = [Run("v", i, steps, {"m": np.array([0.0, 1.0, 2.0, 3.0]) * (i + 1)}) for i in range(4)]
+    assert seed_band(runs[:2], "m") is None  # two seeds: no band
+    at, q25, q50, q75 = seed_band(runs, "m")
+    assert at.tolist() == steps.tolist()
+    assert q50.tolist() == [0.0, 2.5, 5.0, 7.5] and q25[-1] == pytest.approx(5.25) and q75[-1] == pytest.approx(9.75)
+    # a run cut short (or missing an evaluation) limits the band to the steps every run has
+    runs[3] = Run("v", 3, steps[:3], {"m": np.array([0.0, 4.0, np.nan])})
+    at, _, q50, _ = seed_band(runs, "m")
+    assert at.tolist() == [0.0, 1e6] and q50.tolist() == [0.0, 2.5]
+
+
 def test_recorded_results_match_the_generator(tmp_path):
     """tests/data/results-mini is what make_results_mini.py writes (episode and metric files)."""
     subprocess.run([sys.executable, str(DATA / "make_results_mini.py"), str(tmp_path / "mini")], check=True, capture_output=True)

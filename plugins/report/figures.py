@@ -5,8 +5,10 @@ the experiment ID, the config hash and the manifest path.
   trials: a bar of the reproduced headline (success rate +- binomial s.e.) or the
   trials as dots with median and IQR, the paper's value as a black diamond.
 - :func:`curves_figure`: learning curves of periodic deterministic evaluations, every
-  seed thin, the median run (seed closest to the median final value) thick, one colour
-  per action space; one panel per (source, metric).
+  seed thin, the median run (seed closest to the median final value) thick, as the paper
+  draws them, one colour per action space; with three or more seeds also the median across
+  seeds at each evaluation (dashed) and their interquartile band (shaded,
+  :func:`seed_band`); one panel per (source, metric).
 """
 
 from __future__ import annotations
@@ -136,6 +138,28 @@ def median_runs(runs: Sequence[Run], metric: str) -> Run:
     return median_run([_final(r, metric) for r in runs], list(runs))
 
 
+#: the fewest seeds a median and interquartile band is drawn for (two seeds have no inner quartiles)
+BAND_MIN_SEEDS = 3
+
+
+def seed_band(runs: Sequence[Run], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(steps, 25th percentile, median, 75th percentile) across ``runs`` of ``metric`` at the
+    evaluation steps every run has a finite value at, or None with fewer than
+    :data:`BAND_MIN_SEEDS` runs or no such step (runs of one batch share their steps; a run cut
+    short limits the band to the steps it reached)."""
+    if len(runs) < BAND_MIN_SEEDS:
+        return None
+    steps = None
+    for r in runs:
+        have = np.asarray(r.steps, dtype=float)[~np.isnan(r.metrics[metric])]
+        steps = have if steps is None else np.intersect1d(steps, have)
+    if steps is None or steps.size == 0:
+        return None
+    values = np.stack([np.asarray(r.metrics[metric], dtype=float)[np.searchsorted(r.steps, steps)] for r in runs])
+    q25, q50, q75 = np.percentile(values, [25, 50, 75], axis=0)
+    return steps, q25, q50, q75
+
+
 def curves_figure(panels: Sequence[Panel], *, suptitle: str, stamp_text: str, out_dir: Path, stem: str,
                   ncols: int | None = None) -> dict[str, Path]:
     n = len(panels)
@@ -160,6 +184,11 @@ def curves_figure(panels: Sequence[Panel], *, suptitle: str, stamp_text: str, ou
                                 marker="o", ms=3.0 if thick else 1.5, zorder=3 if thick else 2)
                 if thick:
                     legend.setdefault(space, (line, panel.labels.get(space, space)))
+            band = seed_band(usable, panel.metric)
+            if band is not None:
+                steps, q25, q50, q75 = band
+                ax.fill_between(steps, q25, q75, color=c, alpha=0.15, lw=0, zorder=1)
+                ax.plot(steps, q50, color=c, lw=1.0, ls="--", zorder=2.5)
         ax.set_title(panel.title, fontsize=8.5)
         ax.set_xlabel("environment steps", fontsize=7.5)
         ax.set_ylabel(panel.ylabel, fontsize=7.5)
@@ -169,7 +198,8 @@ def curves_figure(panels: Sequence[Panel], *, suptitle: str, stamp_text: str, ou
     if legend:
         fig.legend([h for h, _ in legend.values()], [lab for _, lab in legend.values()], loc="upper center",
                    ncol=min(len(legend), 5), fontsize=7.5, frameon=False, bbox_to_anchor=(0.5, 1.0))
-    fig.suptitle(suptitle + "  (thin: every seed; thick: median run)", fontsize=9, y=1.06 if legend else 1.0)
+    fig.suptitle(suptitle + "\nthin: every seed; thick: median run; 3 or more seeds: dashed median, shaded IQR "
+                 "across seeds", fontsize=9, y=1.09 if legend else 1.03)
     fig.tight_layout()
     stamp(fig, stamp_text)
     return save_figure(fig, out_dir, stem)
