@@ -117,3 +117,21 @@ def test_committed_final_eval_tables_rebuild_from_their_json(tmp_path):
         strip = lambda p: [line for line in p.read_text().splitlines() if "manifest" not in line]  # noqa: E731
         assert strip(tmp_path / exp / "final-eval.md") == strip(folder / "final-eval.md"), (
             f"{folder} is stale: actionbench final-eval {exp} --summaries {folder}/final-eval.json --out {folder}")
+
+
+def test_summaries_of_several_files_merge_by_action_space(tmp_path):
+    """A later final-eval.json's row of an action space replaces the earlier one in its place
+    (one policy re-evaluated on a GPU host updates the committed table); a file that is not a
+    list of summaries, or a summary without its action space, is named."""
+    from actionbench.plugins.report.final_eval_table import read_summaries
+
+    committed = Path(__file__).resolve().parents[1] / "docs" / "reports" / "fig-pick-sim" / "final-eval" / "final-eval.json"
+    old = json.loads(committed.read_text())
+    new = dict(old[2], seed=7)  # the third row's space, measured again
+    (tmp_path / "new.json").write_text(json.dumps([new]))
+    merged = read_summaries([committed, tmp_path / "new.json"])
+    assert [s["action_space"] for s in merged] == [s["action_space"] for s in old]
+    assert merged[2]["seed"] == 7 and merged[:2] == old[:2] and merged[3:] == old[3:]
+    (tmp_path / "bad.json").write_text(json.dumps([{"pooled": {}}]))
+    with pytest.raises(Exception, match=r"bad\.json: a summary without an action_space \(action_space = None\)"):
+        read_summaries([committed, tmp_path / "bad.json"])

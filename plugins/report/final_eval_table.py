@@ -105,8 +105,28 @@ def render_tables(cfg, summaries: list[dict], out: Path, *, measured: str | None
     return out / "final-eval.md"
 
 
+def read_summaries(files) -> list[dict]:
+    """The final-evaluation summaries of ``files`` (each a final-eval.json), merged in order: a
+    later file's summary of an action space replaces an earlier one's, in the earlier one's place
+    (so one space re-evaluated elsewhere updates its row of a committed table)."""
+    merged: dict[str, dict] = {}
+    for f in files:
+        try:
+            summaries = json.loads(Path(f).read_text())
+            if not isinstance(summaries, list) or not all(isinstance(x, dict) and "pooled" in x for x in summaries):
+                raise ValueError("not a list of final-evaluation summaries")
+            for x in summaries:
+                if not isinstance(x.get("action_space"), str):
+                    raise ValueError(f"a summary without an action_space (action_space = {x.get('action_space')!r})")
+        except (OSError, ValueError) as exc:
+            raise ActionbenchError(f"{f}: {exc}") from None
+        for x in summaries:
+            merged[x["action_space"]] = x
+    return list(merged.values())
+
+
 def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, seed: int | None,
-                       worlds: int | None, out: Path, summaries_file: Path | None = None, overrides=(),
+                       worlds: int | None, out: Path, summaries_file=None, overrides=(),
                        measured: str | None = None) -> list[dict]:
     import click
 
@@ -117,13 +137,9 @@ def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, s
     from actionbench.plugins.training.run import card_name
 
     cfg, _ = load_experiment(experiment_id, list(overrides))
-    if summaries_file is not None:  # tables again from a final-eval.json measured elsewhere (a GPU host)
-        try:
-            summaries = json.loads(Path(summaries_file).read_text())
-            if not isinstance(summaries, list) or not all(isinstance(x, dict) and "pooled" in x for x in summaries):
-                raise ValueError("not a list of final-evaluation summaries")
-        except (OSError, ValueError) as exc:
-            raise ActionbenchError(f"{summaries_file}: {exc}") from None
+    if summaries_file:  # tables again from final-eval.json files measured elsewhere (a GPU host)
+        files = [summaries_file] if isinstance(summaries_file, (str, Path)) else list(summaries_file)
+        summaries = read_summaries(files)
         click.echo(render_tables(cfg, summaries, out, measured=measured).read_text())
         return summaries
     spaces = list(action_spaces) or [a.kind for a in cfg.action_spaces]
