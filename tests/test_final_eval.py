@@ -56,6 +56,9 @@ def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
 
     shipped_seed = read_meta(shipped_policy_path("PandaPickCuboid", "joint_velocity"))["source"]["seed"]
     assert s["seed"] == shipped_seed  # read from the policy, as no --seed was given
+    from actionbench.plugins.training.checkpoints import source_sha256
+
+    assert s["policy_sha256"] == source_sha256(shipped_policy_path("PandaPickCuboid", "joint_velocity"))
     assert s["worlds"] == 2 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
     assert s["pooled"]["metrics"]["episode_length"]["mean"] <= 5
     assert s["eval_indices"] == list(F.FINAL_EVAL_INDICES)

@@ -115,9 +115,11 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
                          progress=None) -> dict:
     """Final evaluation of an exported policy (or checkpoint) trained on ``cfg`` and
     ``action_space`` with ``seed``: the worlds and keys its training run's final
-    evaluation would use (float16 exported weights run in float32). ``progress(line)``, where
-    given, hears of each reset key as it finishes (each key is one compiled rollout of all
-    worlds, so there is nothing finer to report)."""
+    evaluation would use (float16 exported weights run in float32). The summary names the
+    policy file by its sha256 as well as its path: a shipped policy is replaced in place when a
+    better seed lands, so the path alone does not say which policy was measured.
+    ``progress(line)``, where given, hears of each reset key as it finishes (each key is one
+    compiled rollout of all worlds, so there is nothing finer to report)."""
     import time
 
     import jax
@@ -127,7 +129,7 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
     from actionbench.plugins.backends.mjx_env import MJXEnv
     from actionbench.plugins.randomizers.model_dr import dr_key
 
-    from .checkpoints import check_policy_fits, load_policy_params
+    from .checkpoints import check_policy_fits, load_policy_params, source_sha256
     from .ppo import seed_keys
     from .rollout import EVAL_DR_OFFSET, first_episode_unroll
 
@@ -147,7 +149,7 @@ def evaluate_policy_file(cfg, action_space: str, path, seed: int, *, num_worlds:
             progress(f"  reset key {j + 1} of {len(FINAL_EVAL_INDICES)}: {n} episodes, {time.perf_counter() - t0:.0f} s"
                      + (" (compilation included)" if j == 0 else ""))
     return final_summary(accs, cfg.robot.ctrl_dt, experiment=cfg.id, action_space=action_space, seed=int(seed),
-                         policy=str(path), env_steps=source.get("env_steps"))
+                         policy=str(path), policy_sha256=source_sha256(path), env_steps=source.get("env_steps"))
 
 
 def read_final_eval(run_dir: str | Path) -> dict | None:
