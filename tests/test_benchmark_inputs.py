@@ -4,20 +4,17 @@ ablation (``actionbench ablate``) that decide what a figure means.
 The benchmarks themselves run on the GPU and assert no speed; what is tested here is that
 the actions they feed are the ones their tables say."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _load(name, folder="benchmarks"):
-    spec = importlib.util.spec_from_file_location(f"_bench_{name}", ROOT / folder / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(f"{folder}/{name}.py", f"_bench_{name}")
 
 
 @pytest.fixture(scope="module")

@@ -150,11 +150,9 @@ def test_figure_report_index_links_its_final_evaluation(exp):
 def test_committed_study_ledger_is_current(tmp_path):
     """docs/runs/study.csv and docs/study.md are what ``benchmarks/study_ledger.py`` writes from
     the committed records: a run ingested without rebuilding the ledger fails here."""
-    import importlib.util
+    from _scripts import load_script
 
-    spec = importlib.util.spec_from_file_location("study_ledger", ROOT / "benchmarks" / "study_ledger.py")
-    ledger = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ledger)
+    ledger = load_script("benchmarks/study_ledger.py")
     assert ledger.main(["--records", str(RECORDS), "--out", str(tmp_path / "study.csv"),
                         "--page", str(tmp_path / "study.md")]) == 0
     fix = "python benchmarks/study_ledger.py"

@@ -171,8 +171,9 @@ class _Parsed(Exception):
 def parse_script(command: str, monkeypatch) -> None:
     """Run the script's ``main(argv)`` up to its argparse parse of ``argv``, then stop."""
     import argparse
-    import importlib.util
     import sys
+
+    from _scripts import load_script
 
     m = SCRIPT_LINE.match(command)
     assert m, command
@@ -188,9 +189,7 @@ def parse_script(command: str, monkeypatch) -> None:
 
     monkeypatch.setattr(argparse.ArgumentParser, "parse_args", parse_then_stop)
     monkeypatch.syspath_prepend(str(path.parent))
-    spec = importlib.util.spec_from_file_location(f"_docs_{path.stem}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(path, f"_docs_{path.stem}")
     try:
         mod.main(argv)
     except _Parsed:
@@ -199,7 +198,7 @@ def parse_script(command: str, monkeypatch) -> None:
         assert exc.code == 0, f"`{command}` does not parse (exit {exc.code})"
         return
     finally:
-        sys.modules.pop(spec.name, None)
+        sys.modules.pop(mod.__name__, None)
     pytest.fail(f"`{command}`: main() returned without parsing its arguments")
 
 

@@ -55,12 +55,9 @@ def test_cache_script_refuses_bad_use(args):
 # -- ingest.py: a device call's results tarball -> the repo's run records ---------------
 
 def _ingest_module():
-    import importlib.util
+    from _scripts import load_script
 
-    spec = importlib.util.spec_from_file_location("_gpu_ingest", ROOT / "benchmarks" / "gpu" / "ingest.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("benchmarks/gpu/ingest.py", "_gpu_ingest")
 
 
 def _run_dir(root: Path, space: str, steps: int, done: bool, task="PandaPickCuboid", exp="fig-pick-sim", seed=0,
