@@ -206,19 +206,18 @@ def reproduce(experiment_id, backend, checkpoints, with_shipped, seeds, out, tra
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="The policy's training seed (default: read from the policy).")
 @click.option("--worlds", type=click.IntRange(min=1), default=None, help="Evaluation worlds per reset key (default: ppo.num_eval_envs, 1024).")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("results"), show_default=True)
-@click.option("--summaries", "summaries_file", type=click.Path(path_type=Path), multiple=True,
+@click.option("--summaries", "summaries_files", type=click.Path(path_type=Path), multiple=True,
               help="Write the tables from this final-eval.json (measured elsewhere) instead of evaluating; repeatable: "
                    "a later file's rows replace an earlier file's rows of the same action space.")
 @click.option("--measured-on", "measured", default=None, metavar="TEXT",
               help="Where the summaries were measured, for the table's title (default: what they record).")
 @click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config field (e.g. ppo.eval_episode_steps for a quick look).")
-def final_eval(experiment_id, action_spaces, policy, seed, worlds, out, summaries_file, measured, overrides) -> None:
+def final_eval(experiment_id, action_spaces, policy, seed, worlds, out, summaries_files, measured, overrides) -> None:
     """Final deterministic evaluation of trained policies: their seed's held-out worlds, free starts, two reset keys."""
     from actionbench.plugins.report.final_eval_table import final_eval_command
 
-    final_eval_command(experiment_id, action_spaces, policy, seed, worlds, out, list(summaries_file) or None, overrides,
-                       measured)
+    final_eval_command(experiment_id, action_spaces, policy, seed, worlds, out, summaries_files, overrides, measured)
 
 
 @main.command()

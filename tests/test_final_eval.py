@@ -52,13 +52,11 @@ def test_final_eval_of_a_shipped_policy_writes_json_and_tables(tmp_path):
     assert res.exit_code == 0, res.output
     assert "reset key 1 of 2: 2 episodes" in res.output and "reset key 2 of 2" in res.output, res.output
     (s,) = json.loads((tmp_path / "final-eval.json").read_text())
-    from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path
+    from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path, source_sha256
 
-    shipped_seed = read_meta(shipped_policy_path("PandaPickCuboid", "joint_velocity"))["source"]["seed"]
-    assert s["seed"] == shipped_seed  # read from the policy, as no --seed was given
-    from actionbench.plugins.training.checkpoints import source_sha256
-
-    assert s["policy_sha256"] == source_sha256(shipped_policy_path("PandaPickCuboid", "joint_velocity"))
+    shipped = shipped_policy_path("PandaPickCuboid", "joint_velocity")
+    assert s["seed"] == read_meta(shipped)["source"]["seed"]  # read from the policy, as no --seed was given
+    assert s["policy_sha256"] == source_sha256(shipped)
     assert s["worlds"] == 2 and s["pooled"]["episodes"] == 4 and s["pooled"]["guided_starts"] == 0
     assert s["pooled"]["metrics"]["episode_length"]["mean"] <= 5
     assert s["eval_indices"] == list(F.FINAL_EVAL_INDICES)

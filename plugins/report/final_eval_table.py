@@ -118,15 +118,14 @@ def read_summaries(files) -> list[dict]:
             for x in summaries:
                 if not isinstance(x.get("action_space"), str):
                     raise ValueError(f"a summary without an action_space (action_space = {x.get('action_space')!r})")
+                merged[x["action_space"]] = x
         except (OSError, ValueError) as exc:
             raise ActionbenchError(f"{f}: {exc}") from None
-        for x in summaries:
-            merged[x["action_space"]] = x
     return list(merged.values())
 
 
 def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, seed: int | None,
-                       worlds: int | None, out: Path, summaries_file=None, overrides=(),
+                       worlds: int | None, out: Path, summaries_files=(), overrides=(),
                        measured: str | None = None) -> list[dict]:
     import click
 
@@ -137,9 +136,8 @@ def final_eval_command(experiment_id: str, action_spaces, policy: Path | None, s
     from actionbench.plugins.training.run import card_name
 
     cfg, _ = load_experiment(experiment_id, list(overrides))
-    if summaries_file:  # tables again from final-eval.json files measured elsewhere (a GPU host)
-        files = [summaries_file] if isinstance(summaries_file, (str, Path)) else list(summaries_file)
-        summaries = read_summaries(files)
+    if summaries_files:  # tables again from final-eval.json files measured elsewhere (a GPU host)
+        summaries = read_summaries(summaries_files)
         click.echo(render_tables(cfg, summaries, out, measured=measured).read_text())
         return summaries
     spaces = list(action_spaces) or [a.kind for a in cfg.action_spaces]
