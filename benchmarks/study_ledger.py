@@ -52,9 +52,8 @@ def wall_parts(metrics_csv: Path, batch: int) -> tuple[object, object]:
 
 
 def rows(records: Path) -> list[dict]:
-    from actionbench.core.registry import get_registry
+    from actionbench.plugins.report.seed_rank import manifest_revision
 
-    reg = get_registry()
     out = []
     for path in sorted(records.glob("*/train/*/seed*/manifest.json")):
         m = json.loads(path.read_text())
@@ -63,8 +62,7 @@ def rows(records: Path) -> list[dict]:
         batch = m.get("seed_batch") or [m["seed"]]
         segs = m.get("segments") or [{"card": m.get("card"), "git_sha": m.get("git_sha")}]
         wall = float(m.get("wall_time_s") or 0.0)
-        revision = int(m.get("task_revision", 0))
-        current = reg.get("task", m["config"]["task"]["kind"]).revision
+        _, revision, current = manifest_revision(m, path)
         fe = m.get("final_evaluation") or {}
         startup, train_rate = wall_parts(path.parent / "metrics.csv", len(batch))
         out.append({
@@ -77,7 +75,7 @@ def rows(records: Path) -> list[dict]:
             "startup_s": startup, "batch_train_env_steps_per_s": train_rate,
             "final_success": "" if fe.get("success_rate") is None else round(float(fe["success_rate"]), 4),
             "final_return": "" if fe.get("return_mean") is None else round(float(fe["return_mean"]), 3), "task_revision": revision,
-            "in_study": int(revision == current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
+            "in_study": int(current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
         })
     return out
 

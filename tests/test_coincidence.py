@@ -34,16 +34,18 @@ def _committed(exp, records=RECORDS):
 def _revision0_pick_records(tmp_path: Path) -> Path:
     """The seed-0 pick runs trained under task revision 0, wherever the repo keeps them now:
     in the records, or moved aside (docs/runs/superseded/revision1-*) when the study's run of
-    the same seed replaced them."""
-    import json
+    the same seed replaced them (the revision as the seed ranking reads it)."""
+    from actionbench.plugins.report.seed_rank import rank_runs
 
+    cfg, _ = load_experiment("fig-pick-sim")
     homes = [RECORDS, *sorted((ROOT / "docs" / "runs" / "superseded").glob("revision1-*"))]
     for home in homes:
-        for run in sorted((home / "fig-pick-sim" / "train").glob("*/seed0")):
-            if json.loads((run / "manifest.json").read_text()).get("task_revision", 0) == 0:
-                link = tmp_path / "fig-pick-sim" / "train" / run.parent.name / "seed0"
-                link.parent.mkdir(parents=True, exist_ok=True)
-                link.symlink_to(run, target_is_directory=True)
+        for a in cfg.action_spaces:
+            for run in rank_runs(home, "fig-pick-sim", a.kind)[0]:
+                if run.seed == 0 and run.revision == 0:
+                    link = tmp_path / "fig-pick-sim" / "train" / a.kind / "seed0"
+                    link.parent.mkdir(parents=True, exist_ok=True)
+                    link.symlink_to(run.run_dir, target_is_directory=True)
     return tmp_path
 
 

@@ -92,7 +92,13 @@ def _revision(run_dir: Path) -> tuple[Optional[str], Optional[int], bool]:
     path = Path(run_dir) / "manifest.json"
     if not path.is_file():
         return None, None, True
-    m = read_manifest(path)
+    return manifest_revision(read_manifest(path), path)
+
+
+def manifest_revision(m: dict, path: Path) -> tuple[Optional[str], int, bool]:
+    """(task, revision, whether current) of the run whose manifest ``m`` was read from ``path``
+    (named in the error of a malformed ``task_revision``); a manifest without its task counts
+    as current."""
     task = ((m.get("config") or {}).get("task") or {}).get("kind")
     rev = m.get("task_revision", 0)  # written since revisions exist; before: revision 0
     if isinstance(rev, bool) or not isinstance(rev, int):
