@@ -145,8 +145,9 @@ float32 with the rewrites, one seed trains at 50.8k env steps/s and 4 batched se
 ([measurements.md](measurements.md)). On an H100 (2026-12-22, commit c4edf33: pick v seeds 0-3), a batch of
 4 pick seeds (60.5M env steps) took 1,205 s of wall time, about 20 minutes: 67.6k env steps/s while training, 159 s of
 start-up before the first evaluation and about 11 s per evaluation (the table under "Device
-time" splits it). A batch of 5 (2026-12-22, commit ac9e94c: pick dq seeds 0-4, 75.6M env steps)
-took 1,441 s: 70.5k env steps/s while training, 177 s of start-up and about 14 s per evaluation,
+time" splits it). A batch of 5, also on an H100 (2026-12-22, commit ac9e94c: pick dq seeds 0-4,
+75.6M env steps, the "Running it" command with `--action-space joint_position_increment` and
+seeds 0-4) took 1,441 s: 70.5k env steps/s while training, 177 s of start-up and about 14 s per evaluation,
 with 38.2 GiB of the card's memory in use while training (`nvidia-smi`, no preallocation); the
 whole background job, export and packing included, 1,492 s. With the host's setup
 (`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
