@@ -225,3 +225,43 @@ def test_sim_backend_runs_protocol_trials_with_a_shipped_policy(tmp_path, pick):
         assert r["termination"] in ("success", "timeout", "out_of_bounds")
         assert 0 < int(r["steps"]) <= 150
         assert 0.0 <= float(r["net_displacement_m"]) <= float(r["pushed_distance_m"]) + 1e-6
+
+
+def test_evaluations_of_a_replaced_policy_file_are_set_aside(tmp_path, pick):
+    """A shipped ``<space>.npz`` replaced by another seed's policy leaves the old seed's folder
+    (``<space>-seed<N>``) behind, which no run of the next reproduce writes: it is set aside
+    when its file now holds another policy, kept when its file is gone or it is one of the runs."""
+    import shutil
+
+    from actionbench.plugins.report.reproduce import _current_policy_file, _prepare_run, set_aside_replaced_policies
+    from actionbench.plugins.training.checkpoints import SHIPPED_ROOT
+
+    cfg, path = pick
+    shipped = trained_runs(cfg, "shipped", None)[0]
+    a, b = next((r, s) for r in shipped for s in shipped if r.action_space == s.action_space and r is not s)
+    backend = backend_for(cfg, "twin")
+    f, gone = tmp_path / "policy.npz", tmp_path / "gone.npz"
+    shutil.copy(a.checkpoint, f)
+    shutil.copy(a.checkpoint, gone)
+    eps = start_poses(cfg)[:1]
+    replaced = dataclasses.replace(a, name=f"{a.action_space}-seed90", checkpoint=f)
+    deleted = dataclasses.replace(a, name=f"{a.action_space}-seed91", checkpoint=gone)
+    for run in (replaced, deleted):
+        _prepare_run(cfg, path, run, backend, tmp_path, eps, None)
+    shutil.copy(b.checkpoint, f)
+    gone.unlink()
+    set_aside_replaced_policies(tmp_path, cfg, backend, [])
+    parent = eval_dir(tmp_path, cfg.id, "twin", "_").parent
+    assert sorted(p.name for p in parent.iterdir() if not p.name.startswith(".")) == [deleted.name]
+    (old,) = (parent / ".superseded").iterdir()
+    assert old.name.startswith(replaced.name)
+    # one of this reproduce's runs is left to the identity check of its own evaluation
+    shutil.copy(a.checkpoint, f)
+    _prepare_run(cfg, path, replaced, backend, tmp_path, eps, None)
+    shutil.copy(b.checkpoint, f)
+    set_aside_replaced_policies(tmp_path, cfg, backend, [replaced])
+    assert (parent / replaced.name).is_dir()
+    # a shipped policy recorded by another checkout's path is this checkout's shipped file
+    rel = a.checkpoint.relative_to(SHIPPED_ROOT)
+    assert _current_policy_file(f"/elsewhere/plugins/policies/shipped/{rel}") == a.checkpoint
+    assert _current_policy_file(str(tmp_path / "missing.npz")) is None

@@ -174,7 +174,6 @@ def _set_aside_if_stale(folder: Path, ident: dict) -> None:
     policy shipped since) are not this run's: move them to ``../.superseded/`` (kept, and
     skipped by the report, which ignores dot folders) so the run starts afresh."""
     import json
-    import shutil
 
     if not folder.exists():
         return
@@ -184,12 +183,60 @@ def _set_aside_if_stale(folder: Path, ident: dict) -> None:
         old = None
     if old == ident:
         return
+    what = "has no identity record (written by an older actionbench)" if old is None else \
+        "holds " + ", ".join(k for k in sorted(set(old) | set(ident)) if old.get(k) != ident.get(k)) + " of another run"
+    _move_aside(folder, what + "; evaluating afresh")
+
+
+def _move_aside(folder: Path, why: str) -> None:
+    import shutil
+
     dest = folder.parent / ".superseded" / f"{folder.name}-{time.strftime('%Y%m%dT%H%M%S')}"
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.move(str(folder), str(dest))
-    what = "has no identity record (written by an older actionbench)" if old is None else \
-        "holds " + ", ".join(k for k in sorted(set(old) | set(ident)) if old.get(k) != ident.get(k)) + " of another run"
-    click.echo(f"note: {folder} {what}: moved to {dest}; evaluating afresh", err=True)
+    click.echo(f"note: {folder} {why}: moved to {dest}", err=True)
+
+
+def _current_policy_file(recorded: str) -> Optional[Path]:
+    """The file a manifest's ``checkpoint`` names, as it is now: the path itself, or, for a
+    shipped policy recorded in another checkout, the same file of this one's shipped folder
+    (None when neither exists)."""
+    from actionbench.plugins.training.checkpoints import resolve_source, shipped_counterpart
+
+    path = Path(recorded)
+    if not path.exists():
+        path = shipped_counterpart(path) or path
+    try:
+        return resolve_source(path)
+    except (OSError, CheckpointError):
+        return None
+
+
+def set_aside_replaced_policies(out_root: Path, cfg, backend, runs: list[PolicyRun]) -> None:
+    """Evaluation folders of this experiment and backend that none of ``runs`` writes and whose
+    policy file now holds another policy: a shipped ``<space>.npz`` is replaced by a retrained
+    seed of another number (its folder is ``<space>-seed<N>``, so :func:`_set_aside_if_stale`
+    never sees the old one). Their episodes belong to a policy that no longer exists: set aside
+    so the report counts only the policies on disk. A folder whose file is gone is kept (nothing
+    says it was replaced)."""
+    import json
+
+    from actionbench.plugins.training.checkpoints import source_sha256
+
+    parent = eval_dir(out_root, cfg.id, backend.name, "_").parent
+    names = {r.name for r in runs}
+    for folder in sorted(parent.iterdir()) if parent.is_dir() else []:
+        if folder.name.startswith(".") or folder.name in names or not folder.is_dir():
+            continue
+        try:
+            man = json.loads((folder / "manifest.json").read_text())
+        except (OSError, ValueError):
+            continue
+        sha = (man.get("identity") or {}).get("policy_sha256")
+        current = _current_policy_file(man["checkpoint"]) if sha and man.get("checkpoint") else None
+        if current is not None and source_sha256(current) != sha:
+            _move_aside(folder, f"evaluated the policy then at {man['checkpoint']}, which now holds another one "
+                                f"(sha256 {sha[:12]} -> {source_sha256(current)[:12]})")
 
 
 class _RunProgress:
@@ -411,6 +458,7 @@ def _reproduce_evaluation(cfg, cfg_path, backend_name, checkpoints, seeds, out, 
     episodes = start_poses(cfg)
     if n_episodes is not None:
         episodes = episodes[:n_episodes]
+    set_aside_replaced_policies(out, cfg, backend, runs)
     total = len(runs) * len(episodes)
     click.echo(f"{cfg.id}: {len(runs)} policies x {len(episodes)} trials on the {backend.name} backend -> {out / cfg.id}")
     with tqdm(total=total, unit="trial", dynamic_ncols=True) as bar:

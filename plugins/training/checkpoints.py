@@ -430,6 +430,17 @@ def shipped_policies(task: str, action_space: str, root: Optional[Path] = None) 
     return [shipped_policy_path(task, action_space, k, root) for k in ranks]
 
 
+def shipped_counterpart(recorded: str | Path, root: Optional[Path] = None) -> Optional[Path]:
+    """This checkout's file for a path recorded under some checkout's shipped folder
+    (``.../policies/shipped/<task>/<file>``, as manifests and summaries written on another host
+    hold it), whether or not it exists; None for a path outside a shipped folder."""
+    parts = Path(recorded).parts
+    at = [i for i, part in enumerate(parts[:-1]) if part == "shipped"]
+    if not at or at[-1] < 1 or parts[at[-1] - 1] != "policies":
+        return None
+    return Path(root if root is not None else SHIPPED_ROOT).joinpath(*parts[at[-1] + 1:])
+
+
 def _load_policy_arrays(src: Path):
     arrays, meta = read_npz(src)
     kind = meta.get("kind")
