@@ -136,3 +136,29 @@ def test_summaries_of_several_files_merge_by_action_space(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps([{"pooled": {}}]))
     with pytest.raises(Exception, match=r"bad\.json: a summary without an action_space \(action_space = None\)"):
         read_summaries([committed, tmp_path / "bad.json"])
+
+
+def test_rows_of_a_replaced_shipped_policy_are_flagged():
+    """A row measured a shipped policy; once the shipped folder holds another one in that file
+    (another seed, or other bytes where the row records its sha256), the table says so."""
+    from actionbench.core.experiments import load_experiment
+    from actionbench.plugins.report.final_eval_table import replaced_policy_notes
+    from actionbench.plugins.training.checkpoints import read_meta, shipped_policy_path, source_sha256
+
+    cfg, _ = load_experiment("fig-pick-sim")
+    space = "joint_velocity"
+    current = shipped_policy_path(cfg.task.kind, space)
+    seed = read_meta(current)["source"]["seed"]
+    elsewhere = f"/another/checkout/plugins/policies/shipped/{cfg.task.kind}/{current.name}"
+    row = {"action_space": space, "seed": seed, "policy": elsewhere}
+    assert replaced_policy_notes(cfg, [row]) == []  # same seed, no sha to tell more
+    assert replaced_policy_notes(cfg, [dict(row, policy_sha256=source_sha256(current))]) == []
+    (note,) = replaced_policy_notes(cfg, [dict(row, seed=seed + 1)])
+    assert note.startswith("⚠ Joint vel. (v) (seed") and f"now holds seed {seed}" in note
+    assert f"final-eval fig-pick-sim --action-space {space}" in note
+    (note,) = replaced_policy_notes(cfg, [dict(row, policy_sha256="0" * 64)])
+    assert "now holds another policy" in note
+    gone = dict(row, policy=elsewhere.replace(current.name, "joint_velocity.rank9.npz"))
+    (note,) = replaced_policy_notes(cfg, [gone])
+    assert note.endswith("no longer shipped")
+    assert replaced_policy_notes(cfg, [dict(row, seed=seed + 1, policy="/runs/seed1/policy.npz")]) == []

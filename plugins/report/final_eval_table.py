@@ -80,7 +80,37 @@ def final_eval_table(cfg, summaries: list[dict], *, title: str, manifest: str, n
             notes.append("PandaPushCuboid has no success flag: every episode runs "
                          + (f"the evaluation's {lengths[0]:g} steps" if len(lengths) == 1 else "to its end")
                          + " unless the cuboid leaves the table")
+    notes += replaced_policy_notes(cfg, summaries)
     return Table(name, title, cols, rows, config_hash(cfg), manifest, notes)
+
+
+def replaced_policy_notes(cfg, summaries: list[dict]) -> list[str]:
+    """A warning for each row that measured a shipped policy the shipped folder has since
+    replaced: another seed in its file, or other content where the summary records the file's
+    sha256 (a retrained seed of the same number). Such a row stays until the new policy is
+    measured; the note says so, so the table never passes one policy's numbers off as another's."""
+    from actionbench.plugins.training.checkpoints import read_meta, shipped_counterpart, source_sha256
+
+    from .results_io import display_path
+
+    notes = []
+    for s in summaries:
+        current = shipped_counterpart(s.get("policy") or "")
+        if current is None:  # a policy outside the shipped folder (--policy): nothing to compare with
+            continue
+        what = f"⚠ {row_label(s['action_space'])} (seed {s['seed']}) measured the policy then in {display_path(current)}"
+        redo = (f"`actionbench final-eval {cfg.id} --action-space {s['action_space']}` measures the new one "
+                "and `--summaries` merges its row")
+        if not current.is_file():
+            notes.append(f"{what}, which is no longer shipped")
+            continue
+        now_seed = (read_meta(current).get("source") or {}).get("seed")
+        sha = s.get("policy_sha256")
+        if sha and source_sha256(current) != sha:
+            notes.append(f"{what}; the file now holds another policy (seed {now_seed}): {redo}")
+        elif not sha and now_seed is not None and now_seed != s["seed"]:
+            notes.append(f"{what}; the file now holds seed {now_seed}: {redo}")
+    return notes
 
 
 def measured_on(summaries: list[dict]) -> str | None:
