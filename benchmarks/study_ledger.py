@@ -148,8 +148,14 @@ start-up before the first evaluation and about 11 s per evaluation (the table un
 time" splits it). A batch of 5, also on an H100 (2026-12-22, commit ac9e94c: pick dq seeds 0-4,
 75.6M env steps, the "Running it" command with `--action-space joint_position_increment` and
 seeds 0-4) took 1,441 s: 70.5k env steps/s while training, 177 s of start-up and about 14 s per evaluation,
-with 38.2 GiB of the card's memory in use while training (`nvidia-smi`, no preallocation); the
-whole background job, export and packing included, 1,492 s. With the host's setup
+with 38,167 MiB (37.3 GiB) of the card's memory in use while training (`nvidia-smi`, no preallocation); the
+whole background job, export and packing included, 1,492 s. The next batch of 5, on an H100
+(2026-12-24, commit 914d546: pick dx seeds 0-4, the same command with `--action-space
+ee_pose_increment`), took 1,458 s (median seed; 1,453-1,473 s with the final evaluations one
+after another): 69.9k env steps/s while training and 187 s of start-up, with `actionbench
+final-eval fig-pick-sim --action-space joint_position_increment` running beside it on the same
+card for its first 200 s (its compilation on the host's CPU); 38,173 MiB in use while training, the
+whole job 1,531 s. With the host's setup
 (`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
 batch-job host whose jobs may last 30 minutes, either fits, and anything longer resumes from its
 checkpoints in the next job.
