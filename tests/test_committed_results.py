@@ -102,6 +102,10 @@ def test_committed_table_report_holds_trials_of_the_shipped_policies(exp, tmp_pa
         assert (folder / "DONE").exists(), f"{folder}: no finished trials ({fresh})"
         identity = json.loads((folder / "manifest.json").read_text())["identity"]
         assert identity == run_identity(cfg, run, backend), f"{folder}: trials of another policy or config ({fresh})"
+    # and nothing else: a folder of a policy no longer shipped would count as one more evaluated seed
+    on_file = {p.name for p in (REPORTS / exp / "eval" / "twin").iterdir() if not p.name.startswith(".")}
+    assert on_file == {r.name for r in runs}, f"docs/reports/{exp}/eval/twin/: {sorted(on_file - {r.name for r in runs})} " \
+        f"are trials of policies no longer shipped ({fresh} sets them aside)"
     assert _rebuild(exp, REPORTS, tmp_path / exp, monkeypatch) == _tables(REPORTS / exp / "report"), (
         f"docs/reports/{exp}/report/ does not match its trials ({fresh})")
 
