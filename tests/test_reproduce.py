@@ -265,3 +265,6 @@ def test_evaluations_of_a_replaced_policy_file_are_set_aside(tmp_path, pick):
     rel = a.checkpoint.relative_to(SHIPPED_ROOT)
     assert _current_policy_file(f"/elsewhere/plugins/policies/shipped/{rel}") == a.checkpoint
     assert _current_policy_file(str(tmp_path / "missing.npz")) is None
+    from actionbench.plugins.training.checkpoints import shipped_counterpart
+
+    assert shipped_counterpart(f"/elsewhere/shipped/{rel}") is None  # only a policies/shipped/ folder

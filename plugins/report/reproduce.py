@@ -198,14 +198,12 @@ def _move_aside(folder: Path, why: str) -> None:
 
 
 def _current_policy_file(recorded: str) -> Optional[Path]:
-    """The file a manifest's ``checkpoint`` names, as it is now: the path itself, or, for a
-    shipped policy recorded in another checkout, the same file of this one's shipped folder
-    (None when neither exists)."""
+    """The file a manifest's ``checkpoint`` names, as it is now: for a shipped policy, the same
+    file of this checkout's shipped folder (the manifest may hold another checkout's path, which
+    may even exist and hold other policies), else the path itself; None when it does not exist."""
     from actionbench.plugins.training.checkpoints import resolve_source, shipped_counterpart
 
-    path = Path(recorded)
-    if not path.exists():
-        path = shipped_counterpart(path) or path
+    path = shipped_counterpart(recorded) or Path(recorded)
     try:
         return resolve_source(path)
     except (OSError, CheckpointError):
