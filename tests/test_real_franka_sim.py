@@ -17,6 +17,7 @@ everywhere; the ``franka_sim`` ones skip cleanly when the server environment is 
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 import signal
@@ -24,6 +25,7 @@ import socket
 import subprocess
 import tarfile
 import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +47,52 @@ STRICT = os.environ.get("ACTIONBENCH_FRANKA_SIM_STRICT", "1") != "0"
 #: leave the arm in Reflex mode and fail every later test; test_motion_limit_report fails
 #: on any.
 REFLEXES: list[str] = []
+#: Violations the server logged within MISSED_WINDOW_S after a cycle the client missed: franky's
+#: control thread got no CPU for a few ms (this host has no real-time kernel, as the robot PC
+#: must), the server extrapolated the cycle and the next command jumped. The test that met one ran
+#: once more (:func:`rerun_after_host_timing_violation`); test_motion_limit_report lists them and
+#: fails on every other violation.
+HOST_TIMING: list[str] = []
+MISSED_WINDOW_S = 0.010  # docs/real-robot.md: such reflexes came 2-6 ms after the late cycle
+SERVER_LOG: list[Path] = []  # the franka_sim fixture's server log
+
+
+def _log_time(line: str) -> datetime:
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
+
+
+def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
+    """The server's motion-limit violations in ``log_lines``: those that came within
+    MISSED_WINDOW_S after a cycle the client missed, and the rest (the command stream's own)."""
+    missed, timing, own = [], [], []
+    for line in log_lines:
+        if "command missed:" in line:
+            missed.append(_log_time(line))
+        elif "motion limit violated" in line:
+            t = _log_time(line)
+            (timing if any(0.0 <= (t - m).total_seconds() <= MISSED_WINDOW_S for m in missed) else own).append(line)
+    return timing, own
+
+
+def rerun_after_host_timing_violation(test):
+    """Run ``test`` once more when it failed and every violation the server logged while it ran
+    came right after cycles the client missed (the host's timing, not the commands). Any other
+    failure, a violation of the commands' own or a second failure stands."""
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        log = SERVER_LOG[0]
+        start = len(log.read_text().splitlines())
+        try:
+            return test(*args, **kwargs)
+        except Exception:
+            timing, own = host_timing_split(log.read_text().splitlines()[start:])
+            if not timing or own:
+                raise
+            HOST_TIMING.extend(f"{test.__name__}: {line.split('motion limit violated: ')[-1]}" for line in timing)
+        return test(*args, **kwargs)
+
+    return run
 
 
 # --------------------------------------------------------------------------- fake driver
@@ -250,6 +298,20 @@ def test_planner_limits_keep_motion_switches_inside_the_margin():
     assert FrankyDriver("127.0.0.1").lowpass_cutoff_hz == 1000.0  # libfranka's command filter off
 
 
+def test_violations_right_after_missed_cycles_are_told_apart():
+    """The server log's violations within MISSED_WINDOW_S after a missed client cycle are the
+    host's timing; one later, or with no missed cycle before it, is the commands' own."""
+    log = [
+        "2026-12-25 01:21:38,388 INFO command_peaks: command missed: the client did not answer state 622; the server extrapolates the cycle",
+        "2026-12-25 01:21:38,391 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_velocity_discontinuity: q_c joint 2 = -46.1 rad/s^2, limit 10 rad/s^2",
+        "2026-12-25 01:21:38,400 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_acceleration_discontinuity: q_c joint 7 = -5022.5 rad/s^3, limit 5000 rad/s^3",
+        "2026-12-25 01:21:39,002 INFO command_peaks: command peak: position-interface jerk 0.26 of its limit (joint 1)",
+    ]
+    timing, own = host_timing_split(log)
+    assert timing == [log[1]] and own == [log[2]]
+    assert host_timing_split(log[1:]) == ([], log[1:3])  # no missed cycle before either
+
+
 def test_driver_argument_checks_and_missing_connection():
     with pytest.raises(ValueError):
         FrankyDriver("127.0.0.1", relative_dynamics_factor=0.0)
@@ -436,6 +498,7 @@ def franka_sim(tmp_path_factory):
                 proc.kill()
                 pytest.fail(f"franka-sim did not accept a franky connection within 60 s ({exc}):\n{tail()}")
             time.sleep(0.2)
+    SERVER_LOG[:] = [log_path]
     yield {"process": proc, "log": log_path, "model": model}
     proc.send_signal(signal.SIGINT)
     try:
@@ -511,6 +574,7 @@ def _home(io):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_connect_and_read_state(sim_io, franka_sim):
     m = _home(sim_io)
     assert m.q.shape == (7,) and m.qd.shape == (7,) and m.ee_rot.shape == (3, 3)
@@ -539,6 +603,7 @@ def _has_ss():
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_joint_position_sequence(sim_io, capsys):
     _home(sim_io)
     amp = np.array([0.15, 0.0, 0.0, 0.15, 0.0, 0.0, 0.2])
@@ -576,6 +641,7 @@ def test_joint_position_sequence(sim_io, capsys):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_joint_velocity_sequence(sim_io, capsys):
     _home(sim_io)
     q0 = sim_io.read().q
@@ -613,6 +679,7 @@ def test_joint_velocity_sequence(sim_io, capsys):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
     _home(sim_io)
     driver = sim_io.driver
@@ -711,6 +778,7 @@ def test_dry_run_sends_nothing_to_franka_sim(sim_io):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_safety_layer_in_the_loop_keeps_fuzzed_policies_inside_the_limits(sim_io):
     """Fuzzed actions through the safety layer on the simulated robot: the commands stay
     executable (no motion-limit reflex from the server) and the arm stays inside."""
@@ -741,6 +809,7 @@ def test_safety_layer_in_the_loop_keeps_fuzzed_policies_inside_the_limits(sim_io
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_gripper_thresholds_and_recovery(sim_io):
     _home(sim_io)
     sim_io.gripper_open()
@@ -756,6 +825,7 @@ def test_gripper_thresholds_and_recovery(sim_io):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_impedance_mode_tracks_position_targets(sim_io):
     """franky's client-side joint impedance tracker (torque control) with the reference's gains."""
     _home(sim_io)
@@ -785,6 +855,7 @@ def test_impedance_mode_tracks_position_targets(sim_io):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_robot_side_velocity_hold_stops_motion_within_100ms(sim_io, capsys):
     """The first line of the stale-command defence: every velocity target is a franky
     motion with a duration (``velocity_hold_s``, default 0.05 s = one 40 ms control period
@@ -844,12 +915,19 @@ def test_motion_limit_report(franka_sim, capsys):
         m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
         if m:
             peaks[m.group(1)] = m.group(2)
+    timing, own = host_timing_split(log_lines)
     with capsys.disabled():
-        print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}); {len(missed)} missed cycle(s); {len(REFLEXES)} reflex(es) cleared between tests")
+        print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}), {len(timing)} of them within "
+              f"{1e3 * MISSED_WINDOW_S:.0f} ms after a cycle the client missed; {len(missed)} missed cycle(s); "
+              f"{len(REFLEXES)} reflex(es) cleared between tests; {len(HOST_TIMING)} test(s) run again after such a violation")
         for line in lines[:10]:
-            print("  ", line.split("motion limit violated: ")[-1])
+            print("  ", line.split("motion limit violated: ")[-1], "(after a missed cycle)" if line in timing else "")
+        for entry in HOST_TIMING:
+            print("   run again:", entry)
         for name, peak in peaks.items():
             print(f"   closest: {name} at {peak}")
-    assert not REFLEXES, REFLEXES
+    # a reflex is the host's only where every violation is (a reflex with no violation logged,
+    # e.g. a collision, or one beside a violation of the commands' own, fails)
+    assert not REFLEXES or (timing and not own), REFLEXES
     if STRICT:
-        assert not lines
+        assert not own, own
