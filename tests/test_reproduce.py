@@ -234,7 +234,7 @@ def test_evaluations_of_a_replaced_policy_file_are_set_aside(tmp_path, pick):
     import shutil
 
     from actionbench.plugins.report.reproduce import _current_policy_file, _prepare_run, set_aside_replaced_policies
-    from actionbench.plugins.training.checkpoints import SHIPPED_ROOT
+    from actionbench.plugins.training.checkpoints import SHIPPED_ROOT, shipped_counterpart
 
     cfg, path = pick
     shipped = trained_runs(cfg, "shipped", None)[0]
@@ -265,6 +265,4 @@ def test_evaluations_of_a_replaced_policy_file_are_set_aside(tmp_path, pick):
     rel = a.checkpoint.relative_to(SHIPPED_ROOT)
     assert _current_policy_file(f"/elsewhere/plugins/policies/shipped/{rel}") == a.checkpoint
     assert _current_policy_file(str(tmp_path / "missing.npz")) is None
-    from actionbench.plugins.training.checkpoints import shipped_counterpart
-
     assert shipped_counterpart(f"/elsewhere/shipped/{rel}") is None  # only a policies/shipped/ folder

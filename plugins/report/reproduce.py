@@ -232,9 +232,10 @@ def set_aside_replaced_policies(out_root: Path, cfg, backend, runs: list[PolicyR
             continue
         sha = (man.get("identity") or {}).get("policy_sha256")
         current = _current_policy_file(man["checkpoint"]) if sha and man.get("checkpoint") else None
-        if current is not None and source_sha256(current) != sha:
+        now = source_sha256(current) if current is not None else sha
+        if now != sha:
             _move_aside(folder, f"evaluated the policy then at {man['checkpoint']}, which now holds another one "
-                                f"(sha256 {sha[:12]} -> {source_sha256(current)[:12]})")
+                                f"(sha256 {sha[:12]} -> {now[:12]})")
 
 
 class _RunProgress:
