@@ -66,6 +66,7 @@ def rows(records: Path) -> list[dict]:
         fe = m.get("final_evaluation") or {}
         startup, train_rate = wall_parts(path.parent / "metrics.csv", len(batch))
         out.append({
+            "_device": device_parts(m, segs, wall),
             "experiment": m["experiment"], "action_space": m["action_space"], "seed": m["seed"],
             "seed_batch": " ".join(map(str, batch)),
             "cards": " | ".join(dict.fromkeys(str(s.get("card")) for s in segs)),
@@ -80,17 +81,36 @@ def rows(records: Path) -> list[dict]:
     return out
 
 
+def device_parts(m: dict, segs: list[dict], wall: float) -> list[tuple[tuple, str, float]]:
+    """One (key, card, seconds) per process that trained the run (its manifest's segments): the
+    key names the process (experiment, action space, the seeds it trained together, the env step
+    it began at), so that seeds batched in one process count its wall time once; a segment's
+    seconds run from its ``from_wall_s`` to the next one's (the last: to the run's wall time).
+    A record from before segments kept their start is one part of the run's whole wall time."""
+    batch = " ".join(map(str, m.get("seed_batch") or [m["seed"]]))
+    if len(segs) < 2 or any("from_wall_s" not in s for s in segs[1:]):
+        card = " | ".join(dict.fromkeys(str(s.get("card")) for s in segs))
+        return [((m["experiment"], m["action_space"], batch, 0), card, wall)]
+    out = []
+    for i, seg in enumerate(segs):
+        end = float(segs[i + 1]["from_wall_s"]) if i + 1 < len(segs) else wall
+        seeds = " ".join(map(str, seg.get("seed_batch") or [m["seed"]]))
+        key = (m["experiment"], m["action_space"], seeds, int(seg.get("from_env_step") or 0))
+        out.append((key, str(seg.get("card")), end - float(seg.get("from_wall_s") or 0.0)))
+    return out
+
+
 def totals(table: list[dict]) -> dict:
-    """Device seconds per card (a batch counted once), runs done and left."""
+    """Device seconds per card (each training process counted once), runs done and left."""
     seen, per_card = set(), {}
     for r in table:
         if not r["in_study"]:
             continue
-        key = (r["experiment"], r["action_space"], r["seed_batch"])
-        if key in seen:
-            continue
-        seen.add(key)
-        per_card[r["cards"]] = per_card.get(r["cards"], 0.0) + float(r["training_wall_s"])
+        for key, card, seconds in r["_device"]:
+            if key in seen:
+                continue
+            seen.add(key)
+            per_card[card] = per_card.get(card, 0.0) + seconds
     done = {(r["experiment"], r["action_space"], r["seed"]) for r in table if r["in_study"]}
     left = [(e, a, s) for e in STUDY for a in SPACES for s in SEEDS if (e, a, s) not in done]
     return {"device_s_per_card": per_card, "runs_done": len(done), "runs_left": len(left),
@@ -155,7 +175,12 @@ ee_pose_increment`), took 1,458 s (median seed; 1,453-1,473 s with the final eva
 after another): 69.9k env steps/s while training and 187 s of start-up, with `actionbench
 final-eval fig-pick-sim --action-space joint_position_increment` running beside it on the same
 card for its first 200 s (its compilation on the host's CPU); 38,173 MiB in use while training, the
-whole job 1,531 s. With the host's setup
+whole job 1,531 s. A batch of 3 on an H200 (2026-12-25, commit 2b04bbf: pick xdot seeds 0-2, the same
+command with `--action-space ee_pose_velocity`, `--batch-seeds 3` and `--time-limit 1020`, the dx
+`final-eval` beside it again) trained at 67.5k env steps/s with 186 s of start-up and reached
+15,114,240 env steps per seed in 976 s; the limit then stopped it during the final evaluations,
+after seed 0's: seeds 1 and 2 (training done, checkpoint at 15,114,240) wait in `.resume/` for
+their final evaluation alone, which the same command runs when started again. With the host's setup
 (`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
 batch-job host whose jobs may last 30 minutes, either fits, and anything longer resumes from its
 checkpoints in the next job.
@@ -239,8 +264,8 @@ def h100_projection(runs: list[dict]) -> list[str]:
     if r3 is not None:
         out[-1] += f" Even with no start-up and no evaluations it would need {need / r3:.2f}x its training rate."
     out += ["", "What moves it: the start-up is paid once per batch, so more seeds per batch (K = 8 or 10 where "
-            "the card's memory allows) divide it, and a persistent JAX compilation cache on the training host "
-            "removes most of it; the evaluations (every 1.68M env steps and the final one) and the training "
+            "the card's memory allows) divide it, and the persistent caches on the training host (XLA's, and "
+            "Warp's kernel cache, 170 s of compilation in one fresh process, [gpu.md](gpu.md)) remove most of it; the evaluations (every 1.68M env steps and the final one) and the training "
             "step's compilation, which falls in the first interval, are the gap between the last two rows; more seeds "
             "per batch also raise the training rate itself (on an H200: one seed 50.8k, 4 seeds 77.3k env steps/s, "
             "[measurements.md](measurements.md)). The rest is the training step: in its H100 profile "
@@ -290,7 +315,7 @@ def main(argv=None) -> int:
 
     table = rows(args.records)
     buf = io.StringIO()
-    w = csv.DictWriter(buf, COLUMNS, lineterminator="\n")
+    w = csv.DictWriter(buf, COLUMNS, lineterminator="\n", extrasaction="ignore")
     w.writeheader()
     w.writerows(table)
     atomic_write_text(args.out, buf.getvalue())

@@ -261,12 +261,25 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
         (root / "fig-pick-sim" / "train" / "joint_position_increment" / f"seed{s}" / "metrics.csv").write_text(
             "step,wall_s,sps\n0,150.0,\n7557120,400.0,60000.0\n15114240,590.0,63000.0\n")
     run("fig-pick-sim", "ee_pose_increment", 0, None, None, 15_114_240)  # revision 0: not the study's
+    # xdot seeds 0-2 batched; 1 and 2 cut during their final evaluations, which a process of
+    # their own ran later on another card: the batch's time counts once, the later process's too
+    run("fig-pick-sim", "ee_pose_velocity", 0, [0, 1, 2], 1, 15_114_240, wall=980.0)
+    for s in (1, 2):
+        run("fig-pick-sim", "ee_pose_velocity", s, [0, 1, 2], 1, 15_114_240, wall=1180.0)
+        path = root / "fig-pick-sim" / "train" / "ee_pose_velocity" / f"seed{s}" / "manifest.json"
+        m = json.loads(path.read_text())
+        m["segments"] = [{"card": "NVIDIA H200", "git_sha": "abcdef1234", "from_env_step": 0, "seed_batch": [0, 1, 2], "from_wall_s": 0.0},
+                         {"card": "NVIDIA H100 80GB HBM3", "git_sha": "abcdef1234", "from_env_step": 15_114_240,
+                          "seed_batch": [1, 2], "from_wall_s": 975.0}]
+        path.write_text(json.dumps(m))
     run("fig-push-sim", "joint_velocity", 0, None, None, 20_090_880, card="NVIDIA H100 80GB HBM3", wall=700.0)
     table = ledger.rows(root)
-    assert len(table) == 8 and sum(r["in_study"] for r in table) == 7
+    assert len(table) == 11 and sum(r["in_study"] for r in table) == 10
     t = ledger.totals(table)
-    assert t["device_s_per_card"] == {"NVIDIA H200": 900.0, "NVIDIA H100 80GB HBM3": 600.0 + 700.0}
-    assert t["runs_done"] == 7 and t["runs_left"] == 73
+    assert t["device_s_per_card"] == {"NVIDIA H200": 900.0 + 980.0, "NVIDIA H100 80GB HBM3": 600.0 + 205.0 + 700.0}
+    assert t["runs_done"] == 10 and t["runs_left"] == 70
+    xdot1 = next(r for r in table if r["action_space"] == "ee_pose_velocity" and r["seed"] == 1)
+    assert xdot1["cards"] == "NVIDIA H200 | NVIDIA H100 80GB HBM3" and xdot1["seed_batch"] == "0 1 2"
     v = next(r for r in table if r["action_space"] == "joint_velocity" and r["experiment"] == "fig-pick-sim")
     assert v["batch_env_steps_per_s"] == round(4 * 15_114_240 / 900.0)
     dq = next(r for r in table if r["action_space"] == "joint_position_increment")
@@ -275,7 +288,7 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
     push = next(r for r in table if r["experiment"] == "fig-push-sim")
     assert push["startup_s"] == "" and push["batch_train_env_steps_per_s"] == ""  # no metrics.csv
     page = ledger.study_page(table, t)
-    assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "73 left" in page
+    assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "70 left" in page
     total = 40 * (15_114_240 + 20_090_880)  # the H100 projection: the dq batch, the only batched H100 run
     rate = round(2 * 15_114_240 / 600.0)
     assert f"| as trained (wall time: start-up, training, evaluations) | {rate:,} | {total / rate / 3600:.1f} |" in page

@@ -139,7 +139,8 @@ def test_readme_pick_success_row_is_the_committed_final_evaluation():
         expected.append(round(statistics.median(study) if study else rate[a], 3))
         if study:  # the row says how many seeds that median stands on
             symbol = get_registry().get("action_space", a).symbol  # the README's column names
-            assert f"{symbol}: median of {len(study)} seeds" in row, (a, row)
+            said = f"{symbol}: 1 seed" if len(study) == 1 else f"{symbol}: median of {len(study)} seeds"
+            assert said in row, (a, said, row)
     assert quoted == expected, (quoted, expected)
 
 

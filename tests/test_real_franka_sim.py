@@ -49,11 +49,15 @@ STRICT = os.environ.get("ACTIONBENCH_FRANKA_SIM_STRICT", "1") != "0"
 REFLEXES: list[str] = []
 #: Violations the server logged within MISSED_WINDOW_S after a cycle the client missed: franky's
 #: control thread got no CPU for a few ms (this host has no real-time kernel, as the robot PC
-#: must), the server extrapolated the cycle and the next command jumped. The test that met one ran
-#: once more (:func:`rerun_after_host_timing_violation`); test_motion_limit_report lists them and
-#: fails on every other violation.
+#: must), the server extrapolated the cycle and the next command jumped. The test (or the
+#: fixture's first homing move) that met one ran again (:func:`retry_host_timing`);
+#: test_motion_limit_report lists them and fails on every other violation.
 HOST_TIMING: list[str] = []
 MISSED_WINDOW_S = 0.010  # docs/real-robot.md: such reflexes came 2-6 ms after the late cycle
+#: Attempts of a test whose failures all came with host-timing violations only: on a 2-core
+#: host 4 of 36 strict runs met such a violation in the same test twice in a row, and with three
+#: attempts 1 of 12 three times (2026-12-25, docs/real-robot.md).
+HOST_TIMING_ATTEMPTS = 3
 SERVER_LOG: list[Path] = []  # the franka_sim fixture's server log
 
 
@@ -74,23 +78,29 @@ def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
     return timing, own
 
 
+def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING_ATTEMPTS):
+    """``attempt()``, run again (up to ``attempts`` times in all) while it fails and every
+    violation the server logged to ``log`` while it ran came right after cycles the client
+    missed (the host's timing, not the commands). A failure with a violation of the commands'
+    own, with none logged, or the last attempt's stands."""
+    for n in range(1, attempts + 1):
+        start = len(log.read_text().splitlines())
+        try:
+            return attempt()
+        except Exception:
+            timing, own = host_timing_split(log.read_text().splitlines()[start:])
+            if not timing or own or n == attempts:
+                raise
+            HOST_TIMING.extend(f"{what} (attempt {n}): {line.split('motion limit violated: ')[-1]}" for line in timing)
+
+
 def rerun_after_host_timing_violation(test):
-    """Run ``test`` once more when it failed and every violation the server logged while it ran
-    came right after cycles the client missed (the host's timing, not the commands). Any other
-    failure, a violation of the commands' own or a second failure stands."""
+    """``test`` under :func:`retry_host_timing` (each test starts from the home pose, clearing a
+    reflex the last attempt ended in)."""
 
     @functools.wraps(test)
     def run(*args, **kwargs):
-        log = SERVER_LOG[0]
-        start = len(log.read_text().splitlines())
-        try:
-            return test(*args, **kwargs)
-        except Exception:
-            timing, own = host_timing_split(log.read_text().splitlines()[start:])
-            if not timing or own:
-                raise
-            HOST_TIMING.extend(f"{test.__name__}: {line.split('motion limit violated: ')[-1]}" for line in timing)
-        return test(*args, **kwargs)
+        return retry_host_timing(test.__name__, lambda: test(*args, **kwargs), SERVER_LOG[0])
 
     return run
 
@@ -312,6 +322,43 @@ def test_violations_right_after_missed_cycles_are_told_apart():
     assert host_timing_split(log[1:]) == ([], log[1:3])  # no missed cycle before either
 
 
+def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
+    """retry_host_timing runs an attempt again only while its failures came with host-timing
+    violations alone, at most HOST_TIMING_ATTEMPTS times in all."""
+    missed = "2026-12-25 03:03:56,211 INFO command_peaks: command missed: the client did not answer state 390; the server extrapolates the cycle"
+    late = "2026-12-25 03:03:56,213 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_velocity_discontinuity: q_c joint 2 = -11.5 rad/s^2, limit 10 rad/s^2"
+    own = "2026-12-25 03:03:57,500 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_velocity_discontinuity: q_c joint 2 = -11.5 rad/s^2, limit 10 rad/s^2"
+    log = tmp_path / "server.log"
+    log.write_text(late + "\n")  # a violation from before the attempt is not the attempt's
+
+    def attempt_that(*outcomes):
+        calls = []
+
+        def attempt():
+            lines = outcomes[len(calls)]
+            calls.append(lines)
+            with open(log, "a") as f:
+                f.writelines(line + "\n" for line in lines)
+            if lines is not None and lines != ["ok"]:
+                raise RuntimeError("reflex")
+            return len(calls)
+        return attempt, calls
+
+    before = len(HOST_TIMING)
+    attempt, calls = attempt_that([missed, late], [missed, late], ["ok"])
+    assert retry_host_timing("t", attempt, log) == 3 and len(HOST_TIMING) == before + 2
+    attempt, calls = attempt_that([missed, late], [missed, late], [missed, late], ["ok"])
+    with pytest.raises(RuntimeError):
+        retry_host_timing("t", attempt, log)
+    assert len(calls) == HOST_TIMING_ATTEMPTS
+    for first in ([missed, late, own], [own], []):  # an own violation, or a failure with none logged
+        attempt, calls = attempt_that(first, ["ok"])
+        with pytest.raises(RuntimeError):
+            retry_host_timing("t", attempt, log)
+        assert len(calls) == 1
+    del HOST_TIMING[before:]  # test_motion_limit_report lists the real runs' entries only
+
+
 def test_driver_argument_checks_and_missing_connection():
     with pytest.raises(ValueError):
         FrankyDriver("127.0.0.1", relative_dynamics_factor=0.0)
@@ -514,7 +561,12 @@ def franka_sim(tmp_path_factory):
 def sim_io(franka_sim):
     driver = FrankyDriver("127.0.0.1", realtime=False, joint_limits="fr3")  # franka-sim serves an FR3
     io = FrankyRobotIO(driver, None, ctrl_dt=0.04, grasp=GraspParams(settle_s=0.0), homing_speed_factor=0.3)
-    io.move_to_joints(HOME, duration=1.0)
+    try:
+        # the first move of the module: a host-timing reflex here would error every test
+        retry_host_timing("sim_io: first homing move", lambda: _home(io, duration=1.0), franka_sim["log"])
+    except BaseException:
+        io.close()  # else franky's control thread outlives the module and aborts the interpreter at exit
+        raise
     yield io
     io.close()
 
@@ -553,7 +605,7 @@ def _settle(io, timeout=5.0, stall_s=60.0):
         assert time.monotonic() < wall_deadline, f"franka-sim's robot clock advanced only {elapsed:.2f} s in {stall_s} s of wall time"
 
 
-def _home(io):
+def _home(io, duration=0.5):
     # A test that ended in a reflex leaves the arm in Reflex mode; clear it here (as the
     # operator would, between trials) so later tests still test something, and record it
     # so test_motion_limit_report fails: the reflex is reported, not hidden.
@@ -565,7 +617,7 @@ def _home(io):
     if st.error or "Reflex" in st.extra["robot_mode"]:
         REFLEXES.append(f"{st.extra['robot_mode']}: {st.error}")
         io.recover()
-    io.move_to_joints(HOME, duration=0.5)
+    io.move_to_joints(HOME, duration=duration)
     _settle(io)
     m = io.read()
     np.testing.assert_allclose(m.q, HOME, atol=5e-3)

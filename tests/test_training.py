@@ -1000,10 +1000,31 @@ def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_
         assert (run_dir(s) / "DONE").is_file() and (run_dir(s) / "policy.npz").is_file()
         assert man["seed_batch"] == [0, 1] and man["seed"] == s and man["status"] == "done"
         assert man["resumed_from"].startswith("ckpt_0001_"), man["resumed_from"]  # the epoch both still held
+        # each process that trained it: its seeds and the run's wall time when it began
+        assert [seg["seed_batch"] for seg in man["segments"]] == [[0, 1], [0, 1]]
+        assert man["segments"][0]["from_wall_s"] == 0.0 < man["segments"][1]["from_wall_s"] <= man["wall_time_s"]
     a, _ = read_npz(latest_checkpoint(run_dir(1) / "checkpoints"))
     want, _ = read_npz(ref[3])
     assert any(not np.array_equal(a[k], want[k]) for k in want)  # seed 1 is a run of its own
     assert len(list_checkpoints(run_dir(0) / "checkpoints")) == 2
+
+
+def test_a_run_keeps_the_seed_batch_it_trained_in(tmp_path):
+    """The manifest's ``seed_batch`` is the batch of the segment that trained the most env steps
+    (a run resumed for its final evaluation alone, with other seeds, keeps its batch); a
+    checkpoint's segment from before segments kept their batch takes the run manifest's."""
+    import json
+
+    from actionbench.plugins.training.run import _manifest_seed_batch, training_seed_batch
+
+    trained = {"from_env_step": 0, "seed_batch": [0, 1, 2]}
+    assert training_seed_batch([trained, {"from_env_step": 100, "seed_batch": [1, 2]}], 100) == [0, 1, 2]
+    assert training_seed_batch([trained, {"from_env_step": 30, "seed_batch": [1, 2]}], 100) == [1, 2]
+    assert training_seed_batch([trained, {"from_env_step": 50, "seed_batch": [1, 2]}], 100) == [0, 1, 2]  # equal: the earlier
+    assert training_seed_batch([{"from_env_step": 0}], 100) == []
+    assert _manifest_seed_batch(tmp_path, 4) == [4]  # no manifest
+    (tmp_path / "manifest.json").write_text(json.dumps({"seed_batch": [3, 4]}))
+    assert _manifest_seed_batch(tmp_path, 4) == [3, 4]
 
 
 def test_train_config_overrides():

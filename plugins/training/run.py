@@ -337,6 +337,9 @@ class _RunRecord:
             self.resumed_from = start.name
             self.segments = list(meta.get("segments") or [{"from_env_step": 0, "card": None, "git_sha": None,
                                                              "note": "checkpoint written before segments were kept"}])
+            # a checkpoint from before segments kept their seed batch: the batch its run's manifest names
+            before = _manifest_seed_batch(self.run_dir, self.seed)
+            self.segments = [seg if "seed_batch" in seg else {**seg, "seed_batch": before} for seg in self.segments]
         thash = training_hash(cfg, action_space)
         self.base_meta = {
             "experiment": cfg.id, "config_hash": config_hash(cfg), "training_hash": thash, "task": cfg.task.kind,
@@ -345,7 +348,10 @@ class _RunRecord:
         c = cfg.ppo
         self.cfg_path = cfg_path
         self.card = card_name()
-        segment = {"from_env_step": int(self.state.env_steps), "card": self.card, "git_sha": git_sha()}
+        # the seeds this process trains together and the run's wall time when it began: a ledger
+        # counts each batch's device time once, also where a resumed run joined another batch
+        segment = {"from_env_step": int(self.state.env_steps), "card": self.card, "git_sha": git_sha(),
+                   "seed_batch": [int(s) for s in seed_batch], "from_wall_s": round(self.wall_prev, 3)}
         graph_mode = getattr(getattr(trainer.env, "unwrapped", trainer.env), "graph_mode", None)
         if graph_mode is not None:  # MJX-Warp's calls launched another way than MJX's default
             segment["mjx_graph_mode"] = graph_mode
@@ -359,8 +365,9 @@ class _RunRecord:
             "network": trainer.netcfg, "segments": self.segments,
             "task_revision": get_registry().get("task", cfg.task.kind).revision,
         }
-        if len(seed_batch) > 1:  # trained together with these seeds, their worlds in one env
-            self.run_info["seed_batch"] = [int(s) for s in seed_batch]
+        batch = training_seed_batch(self.segments, trainer.total_env_steps)
+        if len(batch) > 1:  # trained together with these seeds, their worlds in one env
+            self.run_info["seed_batch"] = batch
         self.run_info.update(manifest_extra or {})
         if start is not None:
             LAST_CHECKPOINT["path"] = start
@@ -512,6 +519,29 @@ def _final_eval(trainer, r: _RunRecord, model_fields) -> dict:
 
     return evaluate_trainer_state(trainer, r.state, model_fields, r.cfg.robot.ctrl_dt, experiment=r.cfg.id,
                                   action_space=r.action_space, seed=r.seed, env_steps=int(r.state.env_steps))
+
+
+def _manifest_seed_batch(run_dir: Path, seed: int) -> list[int]:
+    """The ``seed_batch`` that ``run_dir``'s manifest names (``[seed]`` where it names none)."""
+    import json
+
+    try:
+        batch = json.loads((run_dir / "manifest.json").read_text()).get("seed_batch")
+    except (OSError, ValueError):
+        batch = None
+    return [int(s) for s in batch] if batch else [int(seed)]
+
+
+def training_seed_batch(segments: Sequence[dict], total_env_steps: int) -> list[int]:
+    """The seed batch of the segment that trained the most env steps (the earliest of equals):
+    a run resumed only for its final evaluation, in a batch of other seeds, keeps the batch it
+    trained in. Segments without ``seed_batch`` are skipped; ``[]`` if none has one."""
+    spans = []
+    for i, seg in enumerate(segments):
+        end = segments[i + 1]["from_env_step"] if i + 1 < len(segments) else total_env_steps
+        if seg.get("seed_batch"):
+            spans.append((int(end) - int(seg["from_env_step"]), -i, [int(s) for s in seg["seed_batch"]]))
+    return max(spans)[2] if spans else []
 
 
 def _summary_from_disk(run_dir: Path) -> dict:
