@@ -1,7 +1,7 @@
 """The ten-seed study's ledger, rebuilt from the training records' manifests.
 
     python benchmarks/study_ledger.py            # docs/runs/seed0 -> docs/runs/study.csv and docs/study.md, prints the totals
-    python benchmarks/study_ledger.py --next 4   # also prints the train.sh command of the next batch of 4 seeds
+    python benchmarks/study_ledger.py --next 4   # also prints the train.sh commands: resume what .resume/ holds, then the next batch of 4 seeds
 
 One row per finished run: experiment, action space, seed, the seeds it was batched with,
 the cards and commits of its segments, env steps, training wall time (the process's, which
@@ -144,7 +144,9 @@ evaluation.
 The ledger `docs/runs/study.csv` (one row per finished run) and this page are written by
 `python benchmarks/study_ledger.py` from the records in `docs/runs/seed0/`; with `--next K` it
 also prints the `benchmarks/gpu/train.sh` command of the next batch of K seeds (pick before
-push, and the action space with the fewest seeds first, so the spaces stay even).
+push, and the action space with the fewest seeds first, so the spaces stay even), after a
+`RESUME=...` command for each group of unfinished runs that `ingest.py` parked in `.resume/`
+(those seeds are left out of the new batch).
 
 ## Running it
 
@@ -279,14 +281,15 @@ def h100_projection(runs: list[dict]) -> list[str]:
 PAPER_STEPS = {"fig-pick-sim": 15_000_000, "fig-push-sim": 20_000_000}
 
 
-def next_batch(table: list[dict], k: int) -> tuple[str, str, list[int]] | None:
+def next_batch(table: list[dict], k: int, pending=()) -> tuple[str, str, list[int]] | None:
     """The study's next batch of up to ``k`` seeds: pick before push (the main table needs
     pick), and within an experiment the action space with the fewest finished seeds (ties in
     the order of SPACES), so that every space has as many seeds as the others as soon as
-    possible; its lowest missing seeds. None once the study is complete."""
+    possible; its lowest missing seeds. ``pending``: (experiment, space, seed) of unfinished
+    runs waiting to resume, which no new batch takes. None once the study is complete."""
     if k < 1:
         raise ValueError(f"--next: a batch has at least one seed, not {k}")
-    done = {(r["experiment"], r["action_space"], int(r["seed"])) for r in table if r["in_study"]}
+    done = {(r["experiment"], r["action_space"], int(r["seed"])) for r in table if r["in_study"]} | set(pending)
     for e in STUDY:
         left = {a: [s for s in SEEDS if (e, a, s) not in done] for a in SPACES}
         open_spaces = [a for a in SPACES if left[a]]
@@ -296,9 +299,30 @@ def next_batch(table: list[dict], k: int) -> tuple[str, str, list[int]] | None:
     return None
 
 
-def batch_command(e: str, a: str, seeds: list[int]) -> str:
-    return (f"EXP={e} SPACES={a} SEEDS=\"{' '.join(map(str, seeds))}\" BATCH_SEEDS={len(seeds)} "
+def batch_command(e: str, a: str, seeds: list[int], resume: str | None = None) -> str:
+    return ((f"RESUME={resume} " if resume else "") +
+            f"EXP={e} SPACES={a} SEEDS=\"{' '.join(map(str, seeds))}\" BATCH_SEEDS={len(seeds)} "
             f"STEPS={PAPER_STEPS[e]} BUDGET_S=<seconds> bash benchmarks/gpu/train.sh")
+
+
+def pending_runs(resume_root: Path) -> dict[tuple[str, str], list[int]]:
+    """The unfinished runs that ``benchmarks/gpu/ingest.py`` parked under
+    ``resume_root/<exp>/`` (a checkpoint and no DONE), per (experiment, action space)."""
+    out: dict[tuple[str, str], list[int]] = {}
+    for ckpts in sorted(resume_root.glob("*/*/train/*/seed*/checkpoints")):
+        run = ckpts.parent
+        if (run / "DONE").exists() or not any(ckpts.glob("ckpt_*.npz")) or not run.name[4:].isdigit():
+            continue
+        out.setdefault((run.parts[-4], run.parts[-2]), []).append(int(run.name[4:]))
+    return {key: sorted(seeds) for key, seeds in out.items()}
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository where it lies in it (the commands run from there)."""
+    try:
+        return str(path.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
 
 
 def main(argv=None) -> int:
@@ -307,7 +331,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "runs" / "study.csv")
     ap.add_argument("--page", type=Path, default=ROOT / "docs" / "study.md")
     ap.add_argument("--next", type=int, default=None, metavar="K",
-                    help="also print the train.sh command of the study's next batch of up to K seeds")
+                    help="also print the train.sh command of the study's next batch of up to K seeds, "
+                         "after those that resume the unfinished runs under --resume")
+    ap.add_argument("--resume", type=Path, default=ROOT / ".resume",
+                    help="where ingest.py parks unfinished runs (default: .resume)")
     args = ap.parse_args(argv)
     if args.next is not None and args.next < 1:
         ap.error(f"--next: a batch has at least one seed, not {args.next}")
@@ -326,7 +353,10 @@ def main(argv=None) -> int:
         print(f"  training on {card}: {s / 3600:.2f} h")
     print(f"  left: {t['runs_left']} runs, {t['env_steps_left'] / 1e6:.0f}M env steps")
     if args.next is not None:
-        nxt = next_batch(table, args.next)
+        pending = pending_runs(args.resume)
+        for (e, a), seeds in pending.items():  # first, or the new batch would train them again
+            print("resume: " + batch_command(e, a, seeds, resume=f"{_shown(args.resume)}/{e}"))
+        nxt = next_batch(table, args.next, [(e, a, s) for (e, a), seeds in pending.items() for s in seeds])
         print("next batch: " + (batch_command(*nxt) if nxt else "none, the study is complete"))
     return 0
 

@@ -319,6 +319,30 @@ def test_study_next_batch_fills_the_spaces_evenly_pick_first():
         ledger.next_batch([], 0)
 
 
+def test_study_next_batch_leaves_the_runs_waiting_to_resume(tmp_path, capsys):
+    """Unfinished runs parked in .resume/ are resumed first, and no new batch takes their seeds."""
+    ledger = _load("study_ledger")
+    base = tmp_path / "resume" / "fig-pick-sim" / "fig-pick-sim" / "train" / "ee_pose_velocity"
+    for s in (1, 2, 3):
+        (base / f"seed{s}" / "checkpoints").mkdir(parents=True)
+    for s in (1, 2):
+        (base / f"seed{s}" / "checkpoints" / "ckpt_0009_000015114240.npz").write_bytes(b"x")
+    (base / "seed2" / "DONE").write_text("done")  # finished after all: nothing to resume
+    assert ledger.pending_runs(tmp_path / "resume") == {("fig-pick-sim", "ee_pose_velocity"): [1]}
+    assert ledger.pending_runs(tmp_path / "none") == {}
+    done = [{"experiment": "fig-pick-sim", "action_space": a, "seed": s, "in_study": 1}
+            for a in ledger.SPACES[:3] for s in range(5)] + [
+            {"experiment": "fig-pick-sim", "action_space": "ee_pose_velocity", "seed": 0, "in_study": 1}]
+    assert ledger.next_batch(done, 3, [("fig-pick-sim", "ee_pose_velocity", 1)]) == ("fig-pick-sim", "ee_pose_velocity", [2, 3, 4])
+    records = tmp_path / "records"
+    records.mkdir()
+    ledger.main(["--records", str(records), "--out", str(tmp_path / "study.csv"), "--page", str(tmp_path / "study.md"),
+                 "--next", "2", "--resume", str(tmp_path / "resume")])
+    out = capsys.readouterr().out
+    assert f'resume: RESUME={tmp_path / "resume"}/fig-pick-sim EXP=fig-pick-sim SPACES=ee_pose_velocity SEEDS="1" BATCH_SEEDS=1 ' in out
+    assert 'next batch: EXP=fig-pick-sim SPACES=joint_velocity SEEDS="0 1" ' in out
+
+
 def test_training_unchanged_compares_what_was_computed_not_how_long_it_took(tmp_path):
     probe = _load("training_unchanged", "benchmarks/probes")
     old, new = tmp_path / "old.csv", tmp_path / "new.csv"
