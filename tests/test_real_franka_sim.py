@@ -339,7 +339,7 @@ def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
             calls.append(lines)
             with open(log, "a") as f:
                 f.writelines(line + "\n" for line in lines)
-            if lines is not None and lines != ["ok"]:
+            if lines != ["ok"]:
                 raise RuntimeError("reflex")
             return len(calls)
         return attempt, calls
