@@ -817,7 +817,8 @@ def test_hashes_are_stable_across_added_fields():
     a = validate_dict({**m["config"], "ppo": {**m["config"]["ppo"], "pixel_shift": "brax"}}, "brax")
     assert _trainer_key(a, m["action_space"]) != _trainer_key(cfg, m["action_space"])
     # a run recorded with brax's shift (2026-12-14, when that was the default) keeps its hashes
-    rec = Path(__file__).resolve().parents[1] / "docs" / "runs" / "seed0" / "fig-pick-sim" / "train" / "ee_pose_velocity" / "seed0" / "manifest.json"
+    rec = (Path(__file__).resolve().parents[1] / "docs" / "runs" / "superseded" / "revision1-2026-12-25" / "fig-pick-sim"
+           / "train" / "ee_pose_velocity" / "seed0" / "manifest.json")
     r = json.loads(rec.read_text())
     assert r["config"]["ppo"]["pixel_shift"] == "brax"
     rcfg = validate_dict(r["config"], str(rec))
