@@ -181,8 +181,9 @@ whole job 1,531 s. A batch of 3 on an H200 (2026-12-25, commit 2b04bbf: pick xdo
 command with `--action-space ee_pose_velocity`, `--batch-seeds 3` and `--time-limit 1020`, the dx
 `final-eval` beside it again) trained at 67.5k env steps/s with 186 s of start-up and reached
 15,114,240 env steps per seed in 976 s; the limit then stopped it during the final evaluations,
-after seed 0's: seeds 1 and 2 (training done, checkpoint at 15,114,240) wait in `.resume/` for
-their final evaluation alone, which the same command runs when started again. With the host's setup
+after seed 0's: seeds 1 and 2 have no record yet (training done; their checkpoints at 15,114,240
+came back with the job's resume kit, and the same command started again runs their final
+evaluation alone). With the host's setup
 (`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
 batch-job host whose jobs may last 30 minutes, either fits, and anything longer resumes from its
 checkpoints in the next job.
