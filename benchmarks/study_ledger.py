@@ -65,8 +65,7 @@ def rows(records: Path) -> list[dict]:
         _, revision, current = manifest_revision(m, path)
         fe = m.get("final_evaluation") or {}
         startup, train_rate = wall_parts(path.parent / "metrics.csv", len(batch))
-        out.append({
-            "_device": device_parts(m, segs, wall),
+        row = {
             "experiment": m["experiment"], "action_space": m["action_space"], "seed": m["seed"],
             "seed_batch": " ".join(map(str, batch)),
             "cards": " | ".join(dict.fromkeys(str(s.get("card")) for s in segs)),
@@ -77,26 +76,27 @@ def rows(records: Path) -> list[dict]:
             "final_success": "" if fe.get("success_rate") is None else round(float(fe["success_rate"]), 4),
             "final_return": "" if fe.get("return_mean") is None else round(float(fe["return_mean"]), 3), "task_revision": revision,
             "in_study": int(current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
-        })
+        }
+        out.append({**row, "_device": device_parts(row, segs, wall)})
     return out
 
 
-def device_parts(m: dict, segs: list[dict], wall: float) -> list[tuple[tuple, str, float]]:
-    """One (key, card, seconds) per process that trained the run (its manifest's segments): the
-    key names the process (experiment, action space, the seeds it trained together, the env step
-    it began at), so that seeds batched in one process count its wall time once; a segment's
-    seconds run from its ``from_wall_s`` to the next one's (the last: to the run's wall time).
-    A record from before segments kept their start is one part of the run's whole wall time."""
-    batch = " ".join(map(str, m.get("seed_batch") or [m["seed"]]))
+def device_parts(row: dict, segs: list[dict], wall: float) -> list[tuple[tuple, str, float]]:
+    """One (key, card, seconds) per process that trained the run of ``row`` (its manifest's
+    segments ``segs``): the key names the process (experiment, action space, the seeds it trained
+    together, the env step it began at), so that seeds batched in one process count its wall time
+    once; a segment's seconds run from its ``from_wall_s`` to the next one's (the last: to the
+    run's wall time). A record from before segments kept their start is one part of the run's
+    whole wall time, under the row's batch and cards."""
+    exp, space = row["experiment"], row["action_space"]
     if len(segs) < 2 or any("from_wall_s" not in s for s in segs[1:]):
-        card = " | ".join(dict.fromkeys(str(s.get("card")) for s in segs))
-        return [((m["experiment"], m["action_space"], batch, 0), card, wall)]
+        return [((exp, space, row["seed_batch"], 0), row["cards"], wall)]
     out = []
     for i, seg in enumerate(segs):
         end = float(segs[i + 1]["from_wall_s"]) if i + 1 < len(segs) else wall
-        seeds = " ".join(map(str, seg.get("seed_batch") or [m["seed"]]))
-        key = (m["experiment"], m["action_space"], seeds, int(seg.get("from_env_step") or 0))
-        out.append((key, str(seg.get("card")), end - float(seg.get("from_wall_s") or 0.0)))
+        seeds = " ".join(map(str, seg.get("seed_batch") or [row["seed"]]))
+        out.append(((exp, space, seeds, int(seg.get("from_env_step") or 0)), str(seg.get("card")),
+                    end - float(seg.get("from_wall_s") or 0.0)))
     return out
 
 
@@ -318,14 +318,6 @@ def pending_runs(resume_root: Path) -> dict[tuple[str, str], list[int]]:
     return {key: sorted(seeds) for key, seeds in out.items()}
 
 
-def _shown(path: Path) -> str:
-    """``path`` relative to the repository where it lies in it (the commands run from there)."""
-    try:
-        return str(path.resolve().relative_to(ROOT))
-    except ValueError:
-        return str(path)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--records", type=Path, default=ROOT / "docs" / "runs" / "seed0")
@@ -354,9 +346,11 @@ def main(argv=None) -> int:
         print(f"  training on {card}: {s / 3600:.2f} h")
     print(f"  left: {t['runs_left']} runs, {t['env_steps_left'] / 1e6:.0f}M env steps")
     if args.next is not None:
+        from actionbench.plugins.report.results_io import display_path
+
         pending = pending_runs(args.resume)
         for (e, a), seeds in pending.items():  # first, or the new batch would train them again
-            print("resume: " + batch_command(e, a, seeds, resume=f"{_shown(args.resume)}/{e}"))
+            print("resume: " + batch_command(e, a, seeds, resume=f"{display_path(args.resume, ROOT)}/{e}"))
         nxt = next_batch(table, args.next, [(e, a, s) for (e, a), seeds in pending.items() for s in seeds])
         print("next batch: " + (batch_command(*nxt) if nxt else "none, the study is complete"))
     return 0

@@ -337,9 +337,10 @@ class _RunRecord:
             self.resumed_from = start.name
             self.segments = list(meta.get("segments") or [{"from_env_step": 0, "card": None, "git_sha": None,
                                                              "note": "checkpoint written before segments were kept"}])
-            # a checkpoint from before segments kept their seed batch: the batch its run's manifest names
-            before = _manifest_seed_batch(self.run_dir, self.seed)
-            self.segments = [seg if "seed_batch" in seg else {**seg, "seed_batch": before} for seg in self.segments]
+            if any("seed_batch" not in seg for seg in self.segments):
+                # a checkpoint from before segments kept their seed batch: the batch its run's manifest names
+                before = _manifest_seed_batch(self.run_dir, self.seed)
+                self.segments = [seg if "seed_batch" in seg else {**seg, "seed_batch": before} for seg in self.segments]
         thash = training_hash(cfg, action_space)
         self.base_meta = {
             "experiment": cfg.id, "config_hash": config_hash(cfg), "training_hash": thash, "task": cfg.task.kind,
