@@ -181,9 +181,16 @@ whole job 1,531 s. A batch of 3 on an H200 (2026-12-25, commit 2b04bbf: pick xdo
 command with `--action-space ee_pose_velocity`, `--batch-seeds 3` and `--time-limit 1020`, the dx
 `final-eval` beside it again) trained at 67.5k env steps/s with 186 s of start-up and reached
 15,114,240 env steps per seed in 976 s; the limit then stopped it during the final evaluations,
-after seed 0's: seeds 1 and 2 have no record yet (training done; their checkpoints at 15,114,240
+after seed 0's: seeds 1 and 2 had no record then (training done; their checkpoints at 15,114,240
 came back with the job's resume kit, and the same command started again runs their final
-evaluation alone). With the host's setup
+evaluation alone). They did so in the next job (2026-12-25, commit 3c30e9b, an H200: the same
+command with `--seed 1 --seed 2 --batch-seeds 2`, no epoch left to train: both final evaluations
+done within 4 minutes of the job's start, compilation included), beside a batch of 5 (pick xdot seeds 3-7, `--batch-seeds 5`) and
+`actionbench final-eval fig-pick-sim --action-space ee_pose_velocity`: three processes on one card
+from a host whose XLA and Warp caches came from the job before (`benchmarks/gpu/cache.sh`). The batch
+of 5 reached its step-0 evaluation after **30 s of start-up instead of 186 s** and trained at 74.9k env steps/s
+(the two other processes beside it for its first 5 minutes); 75.6M env steps in 1,235 s, the whole
+background job 1,288 s. With the host's setup
 (`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
 batch-job host whose jobs may last 30 minutes, either fits, and anything longer resumes from its
 checkpoints in the next job.
@@ -268,7 +275,8 @@ def h100_projection(runs: list[dict]) -> list[str]:
         out[-1] += f" Even with no start-up and no evaluations it would need {need / r3:.2f}x its training rate."
     out += ["", "What moves it: the start-up is paid once per batch, so more seeds per batch (K = 8 or 10 where "
             "the card's memory allows) divide it, and the persistent caches on the training host (XLA's, and "
-            "Warp's kernel cache, 170 s of compilation in one fresh process, [gpu.md](gpu.md)) remove most of it; the evaluations (every 1.68M env steps and the final one) and the training "
+            "Warp's kernel cache, 170 s of compilation in one fresh process, [gpu.md](gpu.md)) remove most of it "
+            "(an H200 batch with both carried in: 30 s of start-up instead of 186 s); the evaluations (every 1.68M env steps and the final one) and the training "
             "step's compilation, which falls in the first interval, are the gap between the last two rows; more seeds "
             "per batch also raise the training rate itself (on an H200: one seed 50.8k, 4 seeds 77.3k env steps/s, "
             "[measurements.md](measurements.md)). The rest is the training step: in its H100 profile "
