@@ -187,12 +187,15 @@ def test_ingest_ships_the_two_best_seeds_and_drops_the_one_that_fell_out(tmp_pat
     assert sorted(p.name for p in shipped.iterdir()) == ["joint_velocity.npz", "joint_velocity.rank2.npz"]
     assert any(line.startswith("shipped  plugins/policies/shipped/PandaPickCuboid/joint_velocity.npz: rank 1, seed 1, return 9.000")
                for line in lines)
+    remeasure = "next (GPU): actionbench final-eval fig-pick-sim --action-space joint_velocity --out <dir>"
+    assert sum(line.startswith(remeasure) for line in lines) == 1
     second = tmp_path / "b"  # seed 2 lands between them: seed 0 falls out
     _run_dir(second, "joint_velocity", 100, True, seed=2, final_return=7.0, policy=_policy(2, 100))
     lines = ingest(_tarball(second, tmp_path / "b.tar.gz"), "short", ship=True, force=False, repo=repo, today="2026-12-23")
     assert (shipped / "joint_velocity.npz").read_bytes() == _policy(1, 100)
     assert (shipped / "joint_velocity.rank2.npz").read_bytes() == _policy(2, 100)
     assert "dropped  PandaPickCuboid/joint_velocity seed 0: no longer in the top 2" in lines
+    assert not any(line.startswith("next (GPU): actionbench final-eval") for line in lines)  # rank 1 kept its bytes
     assert lines[[i for i, x in enumerate(lines) if x.startswith("shipped folder:")][0]].endswith("in 2 policies (limit 10.49 MB, 10 MiB)")
     assert {p.name for p in (repo / "docs" / "runs" / "seed0" / "fig-pick-sim" / "train" / "joint_velocity").iterdir()} == \
         {"seed0", "seed1", "seed2", "seed3"}

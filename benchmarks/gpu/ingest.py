@@ -154,9 +154,10 @@ def ship_plan(runs, records: Path, shipped_root: Path, tarball: Path) -> dict:
         if is_done(run):
             fresh.setdefault((exp, space), {})[seed] = run
             tasks[(exp, space)] = manifest["config"]["task"]["kind"]
-    plan = {"spaces": {}, "dropped": {}, "notes": []}
+    plan = {"spaces": {}, "dropped": {}, "notes": [], "experiment": {}}
     for (exp, space), new in sorted(fresh.items()):
         task = tasks[(exp, space)]
+        plan["experiment"][(task, space)] = exp
         base = records / exp / "train" / space
         dirs = {int(m.group(1)): d for d in (sorted(base.iterdir()) if base.is_dir() else [])
                 if (m := SEED_DIR.match(d.name)) and d.is_dir()}
@@ -197,10 +198,13 @@ def ship_plan(runs, records: Path, shipped_root: Path, tarball: Path) -> dict:
 def apply_ship_plan(plan: dict, repo: Path) -> list[str]:
     shipped_root = repo / SHIPPED
     lines = [f"note: {n}" for n in plan["notes"]]
+    remeasure = []  # `actionbench final-eval` measures each space's rank-1 file: a new one needs a new row
     for (task, space), chosen in plan["spaces"].items():
         stale = shipped_policies(task, space, shipped_root)
         for rank, (score, data, src) in enumerate(chosen, start=1):
             target = shipped_policy_path(task, space, rank, shipped_root)
+            if rank == 1 and (not target.is_file() or target.read_bytes() != data):
+                remeasure.append((plan["experiment"][(task, space)], space))
             target.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_bytes(target, data)  # the bytes were read before any file was replaced
             lines.append(f"shipped  {target.relative_to(repo)}: rank {rank}, seed {score.seed}, {score.describe()}")
@@ -211,6 +215,9 @@ def apply_ship_plan(plan: dict, repo: Path) -> list[str]:
             lines.append(f"dropped  {task}/{space} seed {seed}: no longer in the top {SHIPPED_SEEDS}")
     n = len(list(shipped_root.glob("*/*.npz")))
     lines.append(f"shipped folder: {plan['total'] / 1e6:.2f} MB in {n} policies (limit {SHIPPED_MAX_BYTES / 1e6:.2f} MB, 10 MiB)")
+    for exp, space in remeasure:
+        lines.append(f"next (GPU): actionbench final-eval {exp} --action-space {space} --out <dir>   # a new shipped policy; "
+                     f"merge <dir>/final-eval.json into docs/reports/{exp}/final-eval with --summaries (docs/gpu.md)")
     return lines
 
 
