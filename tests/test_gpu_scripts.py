@@ -245,7 +245,8 @@ def test_background_job_outlives_its_call_and_each_wait_brings_back_its_state(tm
     job = (f"echo first line; printf 'step,sps,eval/episode_success\\n100,9.5,0.25\\n' > {run}/metrics.csv; "
            f"while [ ! -f {go} ]; do sleep 0.1; done; echo second line; "
            f"printf '200,9.5,0.75\\n' >> {run}/metrics.csv; touch {run}/DONE; "
-           "mkdir -p $OUT && echo packed-by-job > $OUT/results-exp.tar.gz; exit 7")
+           "mkdir -p $OUT/final-eval && echo packed-by-job > $OUT/results-exp.tar.gz; echo part > $OUT/gpucache.part.00; "
+           "echo side > $OUT/side.log; echo '[]' > $OUT/final-eval/final-eval.json; exit 7")
     # the "call": a process group that is killed as soon as `start` has returned
     call = subprocess.Popen(["bash", "-c", f'bash "{BG_SH}" start "$JOB"; sleep 30'], start_new_session=True,
                             env={**os.environ, "BG_DIR": str(bg), "OUT": str(tmp_path / "out0"), "JOB": job},
@@ -274,6 +275,12 @@ def test_background_job_outlives_its_call_and_each_wait_brings_back_its_state(tm
     assert "first line" not in r.stdout and "second line" in r.stdout  # only what is new since the last wait
     assert "step 200, eval success 0.75" in r.stdout and "ended after" in r.stdout and "status 7" in r.stdout
     assert (tmp_path / "out3" / "results-exp.tar.gz").read_text() == "packed-by-job\n"  # the job's own, not a wait's
+    # the rest of what the job wrote comes back as one file, for a host that returns only a few
+    assert sorted(p.name for p in (tmp_path / "out3").iterdir()) == \
+        ["bg.log", "gpucache.part.00", "job-files.tar.gz", "results-exp.tar.gz"]
+    with tarfile.open(tmp_path / "out3" / "job-files.tar.gz") as tf:
+        assert tf.extractfile("./side.log").read() == b"side\n"
+        assert tf.extractfile("./final-eval/final-eval.json").read() == b"[]\n"
 
 
 @pytest.mark.parametrize("args", [[], ["start"], ["start", ""], ["wait"], ["wait", "soon"], ["wait", "5"],

@@ -10,8 +10,10 @@
 #                                    copy the log to $OUT/bg.log; while the job runs, pack RES into
 #                                    $OUT/results-TAG.tar.gz (pack.sh: metrics, manifests, policies,
 #                                    DONE and each unfinished run's newest checkpoint); once it has
-#                                    ended, copy what the job wrote to its OUT into $OUT and exit
-#                                    with the job's status (0 while it still runs)
+#                                    ended, copy the job's results-*, resume-* and gpucache.* files
+#                                    into $OUT, everything else it wrote to its OUT as one
+#                                    $OUT/job-files.tar.gz, and exit with the job's status (0 while
+#                                    it still runs)
 #
 # On a batch-job GPU host (docs/gpu.md), one command after another:
 #   c3:  ... setup.sh && bash benchmarks/gpu/bg.sh start 'EXP=fig-pick-sim SPACES=joint_velocity STEPS=15000000 BUDGET_S=1500 bash benchmarks/gpu/train.sh' \
@@ -67,7 +69,16 @@ wait)
   fi
   elapsed=$(( $(date +%s) - $(cat "$BG/started") ))
   if [ -f "$BG/rc" ]; then
-    cp -r "$BG/out/." "$OUT/"
+    # The packed results, resume parts and caches come back as they are; everything else the
+    # job wrote (logs, a final-eval folder, ...) as one job-files.tar.gz: a host that returns
+    # only a few files per command returns them all.
+    shopt -s nullglob
+    for f in "$BG"/out/results-*.tar.gz "$BG"/out/resume-*.tar.part-* "$BG"/out/gpucache.part.*; do cp "$f" "$OUT/"; done
+    shopt -u nullglob
+    rest=$(cd "$BG/out" && find . -mindepth 1 -maxdepth 1 ! -name 'results-*.tar.gz' ! -name 'resume-*.tar.part-*' ! -name 'gpucache.part.*' | sort)
+    if [ -n "$rest" ]; then
+      (cd "$BG/out" && printf '%s\n' "$rest" | tar -czf "$OUT/job-files.tar.gz" -T -) && echo "bg.sh: the job's other files: $OUT/job-files.tar.gz ($(printf '%s\n' "$rest" | wc -l) entries)"
+    fi
     echo "bg.sh: the job ended after ${elapsed}s with status $(cat "$BG/rc")"
     exit "$(cat "$BG/rc")"
   fi
