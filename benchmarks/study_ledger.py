@@ -10,9 +10,10 @@ that wall time), where that wall time went (from the run's ``metrics.csv``: the 
 before the first evaluation row, i.e. compilation and the step-0 evaluation, and the batch's
 training-only rate, brax's ``sps``, which leaves the evaluations out), the final
 evaluation's success rate, and whether it trained under the task's current revision (a pick
-run from before the guided-start fix is not part of the study). The totals: device hours
-per card, and the study projected to one H100 at the H100's measured batch rates: as
-trained, without the start-up, and training alone.
+run from before the guided-start fix is not part of the study). The page adds one row per
+training process ("Batches": each batch once, with its date, card, commit and where its time
+went), the totals: device hours per card, and the study projected to one H100 at the H100's
+measured batch rates: as trained, without the start-up, and training alone.
 """
 
 from __future__ import annotations
@@ -77,27 +78,68 @@ def rows(records: Path) -> list[dict]:
             "final_return": "" if fe.get("return_mean") is None else round(float(fe["return_mean"]), 3), "task_revision": revision,
             "in_study": int(current and int(m.get("env_steps") or 0) >= STUDY[m["experiment"]]),
         }
-        out.append({**row, "_device": device_parts(row, segs, wall)})
+        out.append({**row, "_device": device_parts(row, segs, wall, str(m.get("created") or ""))})
     return out
 
 
-def device_parts(row: dict, segs: list[dict], wall: float) -> list[tuple[tuple, str, float]]:
-    """One (key, card, seconds) per process that trained the run of ``row`` (its manifest's
-    segments ``segs``): the key names the process (experiment, action space, the seeds it trained
-    together, the env step it began at), so that seeds batched in one process count its wall time
-    once; a segment's seconds run from its ``from_wall_s`` to the next one's (the last: to the
-    run's wall time). A record from before segments kept their start is one part of the run's
-    whole wall time, under the row's batch and cards."""
+def _time_before(created: str, seconds: float) -> str:
+    """The ISO time ``seconds`` before the ISO time ``created`` ('' if it is not one)."""
+    from datetime import datetime, timedelta
+
+    try:
+        return (datetime.fromisoformat(created) - timedelta(seconds=seconds)).isoformat(timespec="seconds")
+    except ValueError:
+        return ""
+
+
+def device_parts(row: dict, segs: list[dict], wall: float, created: str = "") -> list[dict]:
+    """One part per process that trained the run of ``row`` (its manifest's segments ``segs``):
+    ``key`` names the process (experiment, action space, the seeds it trained together, the env
+    step it began at), so that seeds batched in one process count its wall time once; a
+    segment's ``seconds`` run from its ``from_wall_s`` to the next one's (the last: to the run's
+    wall time); with the process's card, commit, the run's env steps in it and the time it
+    began (``began``): the segment's ``started``, else for the last segment the manifest's
+    ``created`` (written when the run finished) less the segment's wall time, else unknown (''). A record from before
+    segments kept their start is one part of the run's whole wall time, under the row's batch,
+    cards and commits."""
     exp, space = row["experiment"], row["action_space"]
     if len(segs) < 2 or any("from_wall_s" not in s for s in segs[1:]):
-        return [((exp, space, row["seed_batch"], 0), row["cards"], wall)]
+        began = str(segs[0].get("started") or "") if len(segs) == 1 else ""
+        return [{"key": (exp, space, row["seed_batch"], 0), "card": row["cards"], "seconds": wall,
+                 "commit": row["commits"], "env_steps": row["env_steps"], "began": began or _time_before(created, wall),
+                 "first": True}]
     out = []
     for i, seg in enumerate(segs):
-        end = float(segs[i + 1]["from_wall_s"]) if i + 1 < len(segs) else wall
-        seeds = " ".join(map(str, seg.get("seed_batch") or [row["seed"]]))
-        out.append(((exp, space, seeds, int(seg.get("from_env_step") or 0)), str(seg.get("card")),
-                    end - float(seg.get("from_wall_s") or 0.0)))
+        last = i + 1 == len(segs)
+        begin = float(seg.get("from_wall_s") or 0.0)
+        end = wall if last else float(segs[i + 1]["from_wall_s"])
+        start = int(seg.get("from_env_step") or 0)
+        began = str(seg.get("started") or "") or (_time_before(created, wall - begin) if last else "")
+        out.append({"key": (exp, space, " ".join(map(str, seg.get("seed_batch") or [row["seed"]])), start),
+                    "card": str(seg.get("card")), "seconds": end - begin, "commit": str(seg.get("git_sha") or "")[:9],
+                    "env_steps": (row["env_steps"] if last else int(segs[i + 1]["from_env_step"])) - start,
+                    "began": began, "first": i == 0})
     return out
+
+
+def processes(table: list[dict]) -> list[dict]:
+    """The study's training processes, each once: when it began, experiment, action space, seeds,
+    card, commit, the env steps all its seeds trained in it, its wall time (the longest of its
+    seeds': they finish their final evaluations one after another), and for a process that began
+    its runs, the start-up and training-only rate of ``metrics.csv``; in the order they ran."""
+    out: dict[tuple, dict] = {}
+    for r in table:
+        if not r["in_study"]:
+            continue
+        for part in r["_device"]:
+            p = out.setdefault(part["key"], {"key": part["key"], "began": part["began"], "card": part["card"],
+                                             "commit": part["commit"], "env_steps": 0, "seconds": 0.0,
+                                             "startup_s": r["startup_s"] if part["first"] else "",
+                                             "train_rate": r["batch_train_env_steps_per_s"] if part["first"] else ""})
+            p["env_steps"] += part["env_steps"]
+            p["seconds"] = max(p["seconds"], part["seconds"])
+            p["began"] = p["began"] or part["began"]
+    return sorted(out.values(), key=lambda p: (p["began"], p["key"]))
 
 
 def totals(table: list[dict]) -> dict:
@@ -106,11 +148,11 @@ def totals(table: list[dict]) -> dict:
     for r in table:
         if not r["in_study"]:
             continue
-        for key, card, seconds in r["_device"]:
-            if key in seen:
+        for part in r["_device"]:
+            if part["key"] in seen:
                 continue
-            seen.add(key)
-            per_card[card] = per_card.get(card, 0.0) + seconds
+            seen.add(part["key"])
+            per_card[part["card"]] = per_card.get(part["card"], 0.0) + part["seconds"]
     done = {(r["experiment"], r["action_space"], r["seed"]) for r in table if r["in_study"]}
     left = [(e, a, s) for e in STUDY for a in SPACES for s in SEEDS if (e, a, s) not in done]
     return {"device_s_per_card": per_card, "runs_done": len(done), "runs_left": len(left),
@@ -159,41 +201,18 @@ actionbench train fig-push-sim --action-space joint_velocity --seed 1 --seed 2 -
 ```
 
 A batch checkpoints every evaluation (each seed's own checkpoint, 5.6 MB), so a run stopped by
-`--time-limit` or a lost host resumes where it stopped when the same command runs again. On a
-host whose jobs may be pre-empted, `benchmarks/gpu/bg.sh` runs the training in the background
-and `benchmarks/gpu/ingest.py` brings finished runs into `docs/runs/` ([gpu.md](gpu.md)). K
-trades speed against the length of one uninterrupted job: on an H200, 1024 envs per seed,
-float32 with the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
-([measurements.md](measurements.md)). On an H100 (2026-12-22, commit c4edf33: pick v seeds 0-3), a batch of
-4 pick seeds (60.5M env steps) took 1,205 s of wall time, about 20 minutes: 67.6k env steps/s while training, 159 s of
-start-up before the first evaluation and about 11 s per evaluation (the table under "Device
-time" splits it). A batch of 5, also on an H100 (2026-12-22, commit ac9e94c: pick dq seeds 0-4,
-75.6M env steps, the "Running it" command with `--action-space joint_position_increment` and
-seeds 0-4) took 1,441 s: 70.5k env steps/s while training, 177 s of start-up and about 14 s per evaluation,
-with 38,167 MiB (37.3 GiB) of the card's memory in use while training (`nvidia-smi`, no preallocation); the
-whole background job, export and packing included, 1,492 s. The next batch of 5, on an H100
-(2026-12-24, commit 914d546: pick dx seeds 0-4, the same command with `--action-space
-ee_pose_increment`), took 1,458 s (median seed; 1,453-1,473 s with the final evaluations one
-after another): 69.9k env steps/s while training and 187 s of start-up, with `actionbench
-final-eval fig-pick-sim --action-space joint_position_increment` running beside it on the same
-card for its first 200 s (its compilation on the host's CPU); 38,173 MiB in use while training, the
-whole job 1,531 s. A batch of 3 on an H200 (2026-12-25, commit 2b04bbf: pick xdot seeds 0-2, the same
-command with `--action-space ee_pose_velocity`, `--batch-seeds 3` and `--time-limit 1020`, the dx
-`final-eval` beside it again) trained at 67.5k env steps/s with 186 s of start-up and reached
-15,114,240 env steps per seed in 976 s; the limit then stopped it during the final evaluations,
-after seed 0's: seeds 1 and 2 had no record then (training done; their checkpoints at 15,114,240
-came back with the job's resume kit, and the same command started again runs their final
-evaluation alone). They did so in the next job (2026-12-25, commit 3c30e9b, an H200: the same
-command with `--seed 1 --seed 2 --batch-seeds 2`, no epoch left to train: both final evaluations
-done within 4 minutes of the job's start, compilation included), beside a batch of 5 (pick xdot seeds 3-7, `--batch-seeds 5`) and
-`actionbench final-eval fig-pick-sim --action-space ee_pose_velocity`: three processes on one card
-from a host whose XLA and Warp caches came from the job before (`benchmarks/gpu/cache.sh`). The batch
-of 5 reached its step-0 evaluation after **30 s of start-up instead of 186 s** and trained at 74.9k env steps/s
-(the two other processes beside it for its first 5 minutes); 75.6M env steps in 1,235 s, the whole
-background job 1,288 s. With the host's setup
-(`benchmarks/gpu/setup.sh`) a batch of 4 is about 22 minutes and a batch of 5 about 26: on a
-batch-job host whose jobs may last 30 minutes, either fits, and anything longer resumes from its
-checkpoints in the next job.
+`--time-limit` or a lost host resumes where it stopped when the same command runs again; a run
+cut after its last epoch resumes to its final evaluation alone. On a host whose jobs may be
+pre-empted, `benchmarks/gpu/bg.sh` runs the training in the background and
+`benchmarks/gpu/ingest.py` brings finished runs into `docs/runs/` ([gpu.md](gpu.md)). K trades
+speed against the length of one uninterrupted job: on an H200, 1024 envs per seed, float32 with
+the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
+([measurements.md](measurements.md)). The study's processes so far, with where their time went,
+are under "Batches" below: a batch of 5 pick seeds took 24 minutes on an H100 (1,441 and 1,473 s)
+and 21 on an H200 with the compilation caches of an earlier job carried to the host (1,235 s,
+30 s of start-up instead of ~186 s; `benchmarks/gpu/cache.sh`), so on a host whose jobs may last
+30 minutes it fits with the host's setup, and anything longer resumes from its checkpoints in
+the next job.
 
 ## The two seeds of the tables
 
@@ -216,6 +235,60 @@ the single best by final return (`evaluation.top_k_seeds = 1`), the better-ranke
 """
 
 
+#: what a table row of "Batches" cannot say: what ran beside a process, its memory, how it ended;
+#: keyed like ``processes``: (experiment, action space, seeds, env step it began at)
+NOTES = {
+    ("fig-push-sim", "joint_velocity", "0", 0): "the paper's networks; two resumed segments, the row their sum",
+    ("fig-push-sim", "joint_position_increment", "0", 0): "the paper's networks; two resumed segments, the row their sum",
+    ("fig-push-sim", "ee_pose_increment", "0", 0):
+        "the paper's networks; with push xdot after it in the same four resumed jobs, the row the sum of its segments",
+    ("fig-push-sim", "ee_pose_velocity", "0", 0): "the paper's networks; after push dx in the same jobs, whose compilation it reused",
+    ("fig-pick-sim", "joint_velocity", "0 1 2 3", 0): "about 11 s per evaluation",
+    ("fig-pick-sim", "joint_position_increment", "0 1 2 3 4", 0):
+        "about 14 s per evaluation; 38,167 MiB of the card's memory in use while training (`nvidia-smi`, "
+        "no preallocation); the whole background job, export and packing included, 1,492 s",
+    ("fig-pick-sim", "ee_pose_increment", "0 1 2 3 4", 0):
+        "`actionbench final-eval fig-pick-sim --action-space joint_position_increment` beside it for its "
+        "first 200 s; 38,173 MiB in use while training; the whole job 1,531 s",
+    ("fig-pick-sim", "ee_pose_velocity", "0 1 2", 0):
+        "`--time-limit 1020`, the dx `final-eval` beside it; all three seeds at 15,114,240 env steps after "
+        "976 s, then the limit stopped the job in the final evaluations, after seed 0's",
+    ("fig-pick-sim", "ee_pose_velocity", "1 2", 15_114_240):
+        "the same command with `--seed 1 --seed 2 --batch-seeds 2`: no epoch left, both final evaluations "
+        "within 4 minutes of the job's start, compilation included, beside the next batch",
+    ("fig-pick-sim", "ee_pose_velocity", "3 4 5 6 7", 0):
+        "XLA and Warp caches carried from the job before (`benchmarks/gpu/cache.sh`): 30 s of start-up "
+        "instead of 186 s; the final evaluations of seeds 1 and 2 and `actionbench final-eval fig-pick-sim "
+        "--action-space ee_pose_velocity` beside it for its first 5 minutes; the whole job 1,288 s",
+}
+
+
+def batches_table(table: list[dict]) -> list[str]:
+    """The "Batches" section: one row per training process of the study (``processes``)."""
+    procs = processes(table)
+    if not procs:
+        return []
+    out = ["## Batches", "",
+           "One row per training process of the study (one `train` command, its seeds batched with "
+           "`--batch-seeds`), in the order they began; its records' manifests name each "
+           "process's card and commit, their `metrics.csv` where the time went. Wall: the process's, "
+           "its seeds' final evaluations included; start-up: to the end of the step-0 evaluation "
+           "(compilation); training alone: brax's `sps` summed over the seeds; as trained: all the "
+           "seeds' env steps over the wall time.", "",
+           "| date | experiment | action space | seeds | card | commit | env steps | wall [s] | start-up [s] "
+           "| env steps/s, training alone | as trained | notes |",
+           "|---|---|---|---|---|---|---:|---:|---:|---:|---:|---|"]
+    for p in procs:
+        exp, space, seeds, _ = p["key"]
+        rate = f"{p['env_steps'] / p['seconds']:,.0f}" if p["seconds"] and p["env_steps"] else "–"
+        train = f"{float(p['train_rate']):,.0f}" if p["train_rate"] != "" else "–"
+        startup = f"{float(p['startup_s']):.0f}" if p["startup_s"] != "" else "–"
+        out.append(f"| {p['began'][:10] or '–'} | {exp} | {space} | {seeds} | {p['card']} | {p['commit'][:7]} "
+                   f"| {p['env_steps']:,} | {p['seconds']:,.0f} | {startup} | {train} | {rate} "
+                   f"| {NOTES.get(p['key'], '')} |")
+    return out + [""]
+
+
 def study_page(table: list[dict], t: dict) -> str:
     lines = [INTRO, "## Progress", "", "| experiment | action space | seeds done | final success (min-max) | final return (min-max) |",
              "|---|---|---:|---|---|"]
@@ -229,7 +302,8 @@ def study_page(table: list[dict], t: dict) -> str:
             seeds = " ".join(str(r["seed"]) for r in sorted(rs, key=lambda r: r["seed"]))
             lines.append(f"| {e} | {a} | {len(rs)} of {len(SEEDS)}" + (f" ({seeds})" if seeds else "") + f" | {spans[0]} | {spans[1]} |")
     lines += ["", f"{t['runs_done']} of {len(STUDY) * len(SPACES) * len(SEEDS)} runs done; "
-              f"{t['runs_left']} left ({t['env_steps_left'] / 1e6:,.0f}M env steps).", "", "## Device time", ""]
+              f"{t['runs_left']} left ({t['env_steps_left'] / 1e6:,.0f}M env steps).", ""]
+    lines += batches_table(table) + ["## Device time", ""]
     if t["device_s_per_card"]:
         lines += ["| card | training wall time of the study's batches [h] |", "|---|---:|"]
         lines += [f"| {card} | {s / 3600:.2f} |" for card, s in t["device_s_per_card"].items()]

@@ -271,6 +271,7 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
         m["segments"] = [{"card": "NVIDIA H200", "git_sha": "abcdef1234", "from_env_step": 0, "seed_batch": [0, 1, 2], "from_wall_s": 0.0},
                          {"card": "NVIDIA H100 80GB HBM3", "git_sha": "abcdef1234", "from_env_step": 15_114_240,
                           "seed_batch": [1, 2], "from_wall_s": 975.0}]
+        m["created"] = "2026-12-25T05:35:24+00:00"  # written when the run finished
         path.write_text(json.dumps(m))
     run("fig-push-sim", "joint_velocity", 0, None, None, 20_090_880, card="NVIDIA H100 80GB HBM3", wall=700.0)
     table = ledger.rows(root)
@@ -289,6 +290,15 @@ def test_study_ledger_counts_batches_once_and_only_current_rule_runs(tmp_path):
     assert push["startup_s"] == "" and push["batch_train_env_steps_per_s"] == ""  # no metrics.csv
     page = ledger.study_page(table, t)
     assert "| fig-pick-sim | joint_velocity | 4 of 10 (0 1 2 3) | 0.990 to 0.990 |" in page and "70 left" in page
+    # "Batches": each process once, its seeds' env steps in it summed, its wall the longest seed's
+    procs = {p["key"]: p for p in ledger.processes(table)}
+    assert len(procs) == 5  # v, dq, xdot 0-2, xdot 1-2 resumed, push v (dx revision 0 is not the study's)
+    first, resumed = procs[("fig-pick-sim", "ee_pose_velocity", "0 1 2", 0)], procs[("fig-pick-sim", "ee_pose_velocity", "1 2", 15_114_240)]
+    assert first["env_steps"] == 3 * 15_114_240 and first["seconds"] == 980.0 and first["card"] == "NVIDIA H200"
+    assert resumed["env_steps"] == 0 and resumed["seconds"] == 205.0 and resumed["card"] == "NVIDIA H100 80GB HBM3"
+    assert resumed["began"] == "2026-12-25T05:31:59+00:00"  # the finish less the last segment's 205 s
+    assert first["began"] == ""  # an earlier segment without `started`: unknown
+    assert "## Batches" in page and f"| 0 1 2 | NVIDIA H200 | abcdef1 | {3 * 15_114_240:,} | 980 |" in page
     total = 40 * (15_114_240 + 20_090_880)  # the H100 projection: the dq batch, the only batched H100 run
     rate = round(2 * 15_114_240 / 600.0)
     assert f"| as trained (wall time: start-up, training, evaluations) | {rate:,} | {total / rate / 3600:.1f} |" in page

@@ -1004,6 +1004,7 @@ def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_
         # each process that trained it: its seeds and the run's wall time when it began
         assert [seg["seed_batch"] for seg in man["segments"]] == [[0, 1], [0, 1]]
         assert man["segments"][0]["from_wall_s"] == 0.0 < man["segments"][1]["from_wall_s"] <= man["wall_time_s"]
+        assert man["segments"][0]["started"] < man["segments"][1]["started"] <= man["created"]  # UTC ISO times
     a, _ = read_npz(latest_checkpoint(run_dir(1) / "checkpoints"))
     want, _ = read_npz(ref[3])
     assert any(not np.array_equal(a[k], want[k]) for k in want)  # seed 1 is a run of its own

@@ -32,7 +32,7 @@ import numpy as np
 
 from actionbench.core.config import config_hash
 from actionbench.core.errors import ConfigError
-from actionbench.core.provenance import atomic_write_json, atomic_write_text, git_sha, manifest
+from actionbench.core.provenance import atomic_write_json, atomic_write_text, git_sha, manifest, utc_now
 from actionbench.core.registry import get_registry
 from actionbench.core.results import METRIC_COLUMNS, is_done, train_dir
 
@@ -349,10 +349,12 @@ class _RunRecord:
         c = cfg.ppo
         self.cfg_path = cfg_path
         self.card = card_name()
-        # the seeds this process trains together and the run's wall time when it began: a ledger
-        # counts each batch's device time once, also where a resumed run joined another batch
+        # the seeds this process trains together, the run's wall time when it began and the date:
+        # a ledger counts each batch's device time once, also where a resumed run joined another
+        # batch, and dates each process
         segment = {"from_env_step": int(self.state.env_steps), "card": self.card, "git_sha": git_sha(),
-                   "seed_batch": [int(s) for s in seed_batch], "from_wall_s": round(self.wall_prev, 3)}
+                   "seed_batch": [int(s) for s in seed_batch], "from_wall_s": round(self.wall_prev, 3),
+                   "started": utc_now()}
         graph_mode = getattr(getattr(trainer.env, "unwrapped", trainer.env), "graph_mode", None)
         if graph_mode is not None:  # MJX-Warp's calls launched another way than MJX's default
             segment["mjx_graph_mode"] = graph_mode
