@@ -72,12 +72,17 @@ wait)
     # The packed results, resume parts and caches come back as they are; everything else the
     # job wrote (logs, a final-eval folder, ...) as one job-files.tar.gz: a host that returns
     # only a few files per command returns them all.
-    shopt -s nullglob
-    for f in "$BG"/out/results-*.tar.gz "$BG"/out/resume-*.tar.part-* "$BG"/out/gpucache.part.*; do cp "$f" "$OUT/"; done
-    shopt -u nullglob
-    rest=$(cd "$BG/out" && find . -mindepth 1 -maxdepth 1 ! -name 'results-*.tar.gz' ! -name 'resume-*.tar.part-*' ! -name 'gpucache.part.*' | sort)
-    if [ -n "$rest" ]; then
-      (cd "$BG/out" && printf '%s\n' "$rest" | tar -czf "$OUT/job-files.tar.gz" -T -) && echo "bg.sh: the job's other files: $OUT/job-files.tar.gz ($(printf '%s\n' "$rest" | wc -l) entries)"
+    rest=()
+    shopt -s nullglob dotglob
+    for f in "$BG"/out/*; do
+      case "${f##*/}" in
+        results-*.tar.gz | resume-*.tar.part-* | gpucache.part.*) cp "$f" "$OUT/" ;;
+        *) rest+=("./${f##*/}") ;;
+      esac
+    done
+    shopt -u nullglob dotglob
+    if [ ${#rest[@]} -gt 0 ]; then
+      tar -czf "$OUT/job-files.tar.gz" -C "$BG/out" "${rest[@]}" && echo "bg.sh: the job's other files: $OUT/job-files.tar.gz (${#rest[@]} entries)"
     fi
     echo "bg.sh: the job ended after ${elapsed}s with status $(cat "$BG/rc")"
     exit "$(cat "$BG/rc")"
