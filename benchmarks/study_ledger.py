@@ -108,17 +108,16 @@ def device_parts(row: dict, segs: list[dict], wall: float, created: str = "") ->
         return [{"key": (exp, space, row["seed_batch"], 0), "card": row["cards"], "seconds": wall,
                  "commit": row["commits"], "env_steps": row["env_steps"], "began": began or _time_before(created, wall),
                  "first": True}]
+    from actionbench.plugins.training.checkpoints import segment_spans
+
     out = []
-    for i, seg in enumerate(segs):
+    walls, steps = segment_spans(segs, "from_wall_s", wall), segment_spans(segs, "from_env_step", row["env_steps"])
+    for i, (seg, (begin, end), (start, stop)) in enumerate(zip(segs, walls, steps)):
         last = i + 1 == len(segs)
-        begin = float(seg.get("from_wall_s") or 0.0)
-        end = wall if last else float(segs[i + 1]["from_wall_s"])
-        start = int(seg.get("from_env_step") or 0)
         began = str(seg.get("started") or "") or (_time_before(created, wall - begin) if last else "")
-        out.append({"key": (exp, space, " ".join(map(str, seg.get("seed_batch") or [row["seed"]])), start),
+        out.append({"key": (exp, space, " ".join(map(str, seg.get("seed_batch") or [row["seed"]])), int(start)),
                     "card": str(seg.get("card")), "seconds": end - begin, "commit": str(seg.get("git_sha") or "")[:9],
-                    "env_steps": (row["env_steps"] if last else int(segs[i + 1]["from_env_step"])) - start,
-                    "began": began, "first": i == 0})
+                    "env_steps": int(stop - start), "began": began, "first": i == 0})
     return out
 
 

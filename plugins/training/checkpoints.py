@@ -154,6 +154,15 @@ def read_meta(path: str | Path) -> dict:
 # -- train-state checkpoints ----------------------------------------------------------
 
 
+def segment_spans(segments, key: str, end: float) -> list[tuple[float, float]]:
+    """(start, stop) of each training segment of a checkpoint's or manifest's ``segments``
+    (one per process that trained the run) along ``key`` (``from_env_step`` or ``from_wall_s``):
+    from its own value to the next segment's, the last one's to ``end`` (the run's env steps or
+    wall time)."""
+    starts = [float(seg.get(key) or 0) for seg in segments]
+    return list(zip(starts, starts[1:] + [float(end)]))
+
+
 def checkpoint_name(epoch: int, env_steps: int) -> str:
     return f"ckpt_{int(epoch):04d}_{int(env_steps):012d}.npz"
 

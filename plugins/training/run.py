@@ -539,11 +539,11 @@ def training_seed_batch(segments: Sequence[dict], total_env_steps: int) -> list[
     """The seed batch of the segment that trained the most env steps (the earliest of equals):
     a run resumed only for its final evaluation, in a batch of other seeds, keeps the batch it
     trained in. Segments without ``seed_batch`` are skipped; ``[]`` if none has one."""
-    spans = []
-    for i, seg in enumerate(segments):
-        end = segments[i + 1]["from_env_step"] if i + 1 < len(segments) else total_env_steps
-        if seg.get("seed_batch"):
-            spans.append((int(end) - int(seg["from_env_step"]), -i, [int(s) for s in seg["seed_batch"]]))
+    from .checkpoints import segment_spans
+
+    spans = [(stop - start, -i, [int(s) for s in seg["seed_batch"]])
+             for i, (seg, (start, stop)) in enumerate(zip(segments, segment_spans(segments, "from_env_step", total_env_steps)))
+             if seg.get("seed_batch")]
     return max(spans)[2] if spans else []
 
 
