@@ -172,7 +172,7 @@ each pair are chosen for the twin and robot tables. Pick runs count only under t
 current pick rule (task revision 1: guided starts as the reference code has them).
 Push has no guided starts, and its four seed-0 runs count: they were trained with the paper's
 networks at commits 110d691 (v), b50098f (dq) and 343c78a (dx, xdot), and a small CPU training
-run of each at its commit and at f26da53 (2026-12-22), the paper's networks pinned, writes the same
+run of each at its commit and at f26da53 (2026-12-22) and again at ffbc62b (2026-12-25), the paper's networks pinned, writes the same
 `metrics.csv`, every loss, reward and evaluation equal to the last digit
 (`python benchmarks/probes/training_unchanged.py 110d691 --experiment fig-push-sim`, the same
 with `b50098f --action-space joint_position_increment` and `343c78a --action-space
@@ -209,8 +209,9 @@ the rewrites, one seed trains at 50.8k env steps/s and 4 batched seeds at 77.3k
 ([measurements.md](measurements.md)). The study's processes so far, with where their time went,
 are under "Batches" below: a batch of 5 pick seeds took 24 minutes on an H100 (1,441 and 1,473 s)
 and 21 on an H200 with the compilation caches of an earlier job carried to the host (1,235 s,
-30 s of start-up instead of ~186 s; `benchmarks/gpu/cache.sh`), so on a host whose jobs may last
-30 minutes it fits with the host's setup, and anything longer resumes from its checkpoints in
+30 s of start-up instead of ~186 s; `benchmarks/gpu/cache.sh`); with the caches a batch of 4 took
+18 minutes on an H100 (1,084 s, 26 s of start-up). So on a host whose jobs may last 30 minutes a
+batch of 4 or 5 fits with the host's setup, and anything longer resumes from its checkpoints in
 the next job.
 
 ## The two seeds of the tables
@@ -259,6 +260,10 @@ NOTES = {
         "XLA and Warp caches carried from the job before (`benchmarks/gpu/cache.sh`): 30 s of start-up "
         "instead of 186 s; the final evaluations of seeds 1 and 2 and `actionbench final-eval fig-pick-sim "
         "--action-space ee_pose_velocity` beside it for its first 5 minutes; the whole job 1,288 s",
+    ("fig-pick-sim", "joint_velocity", "4 5 6 7", 0):
+        "XLA and Warp caches carried from the xdot job; `actionbench final-eval fig-pick-sim --action-space "
+        "ee_pose_velocity` beside it for its first 3 minutes; 17,605 MiB in use while training; the whole "
+        "job 1,133 s",
 }
 
 
