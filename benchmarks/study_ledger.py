@@ -262,8 +262,8 @@ NOTES = {
         "--action-space ee_pose_velocity` beside it for its first 5 minutes; the whole job 1,288 s",
     ("fig-pick-sim", "joint_velocity", "4 5 6 7", 0):
         "XLA and Warp caches carried from the xdot job; `actionbench final-eval fig-pick-sim --action-space "
-        "ee_pose_velocity` beside it for its first 3 minutes; 17,605 MiB in use while training; the whole "
-        "job 1,133 s",
+        "ee_pose_velocity` beside it for its first 3 minutes; 17,605 MiB in use while training (`nvidia-smi` "
+        "counts what the process holds, not XLA's peak: the batches of 5 held ~38,170 MiB); the whole job 1,133 s",
 }
 
 
