@@ -2,6 +2,7 @@
 
     python benchmarks/study_ledger.py            # docs/runs/seed0 -> docs/runs/study.csv and docs/study.md, prints the totals
     python benchmarks/study_ledger.py --next 4   # also prints the train.sh commands: resume what .resume/ holds, then the next batch of 4 seeds
+    python benchmarks/study_ledger.py --next 6 --fit-s 1300 --card H100   # as many of those 6 seeds as a 1300-s job on an H100 is projected to finish
 
 One row per finished run: experiment, action space, seed, the seeds it was batched with,
 the cards and commits of its segments, env steps, training wall time (the process's, which
@@ -187,7 +188,9 @@ The ledger `docs/runs/study.csv` (one row per finished run) and this page are wr
 also prints the `benchmarks/gpu/train.sh` command of the next batch of K seeds (pick before
 push, and the action space with the fewest seeds first, so the spaces stay even), after a
 `RESUME=...` command for each group of unfinished runs that `ingest.py` parked in `.resume/`
-(those seeds are left out of the new batch).
+(those seeds are left out of the new batch); with `--fit-s SECONDS --card H100` it keeps only as
+many of those K seeds as one job of that length on that card is projected to finish (the card's
+shortest measured start-up plus its slowest measured seconds per seed, from the batches below).
 
 ## Running it
 
@@ -386,10 +389,36 @@ def next_batch(table: list[dict], k: int, pending=()) -> tuple[str, str, list[in
     return None
 
 
-def batch_command(e: str, a: str, seeds: list[int], resume: str | None = None) -> str:
+def batch_command(e: str, a: str, seeds: list[int], resume: str | None = None, budget_s: float | None = None) -> str:
     return ((f"RESUME={resume} " if resume else "") +
             f"EXP={e} SPACES={a} SEEDS=\"{' '.join(map(str, seeds))}\" BATCH_SEEDS={len(seeds)} "
-            f"STEPS={PAPER_STEPS[e]} BUDGET_S=<seconds> bash benchmarks/gpu/train.sh")
+            f"STEPS={PAPER_STEPS[e]} BUDGET_S={'<seconds>' if budget_s is None else f'{budget_s:.0f}'} "
+            f"bash benchmarks/gpu/train.sh")
+
+
+def fit_seeds(procs: list[dict], experiment: str, k: int, seconds: float, card: str) -> dict | None:
+    """How many of ``k`` seeds of ``experiment`` one job of ``seconds`` can train on ``card``
+    (a substring of the card's name): the largest K whose projected wall time fits, 0 if not
+    even one (``projected_s`` is then one seed's). The projection: the card's shortest measured start-up (what the compilation
+    caches give) plus K times its slowest measured seconds per seed, training and evaluations,
+    scaled to the experiment's length; from the card's processes (``processes``) that trained
+    at least 2 seeds from step 0, so a batch that runs slower than any before it (a side job, a
+    colder cache) is the risk. None where the card has no such process."""
+    measured = []
+    for p in procs:
+        exp, _, seeds, from_step = p["key"]
+        n = len(seeds.split())
+        if card not in p["card"] or n < 2 or from_step != 0 or p["startup_s"] == "" or not p["env_steps"]:
+            continue
+        per_seed = (p["seconds"] - float(p["startup_s"])) / n * STUDY[experiment] / (p["env_steps"] / n)
+        measured.append((per_seed, float(p["startup_s"]), exp))
+    if not measured:
+        return None
+    per_seed = max(m[0] for m in measured)
+    startup = min(m[1] for m in measured)
+    fits = max([j for j in range(1, k + 1) if startup + j * per_seed <= seconds], default=0)
+    return {"seeds": fits, "projected_s": startup + max(fits, 1) * per_seed, "per_seed_s": per_seed, "startup_s": startup,
+            "batches": len(measured), "experiments": sorted({m[2] for m in measured})}
 
 
 def pending_runs(resume_root: Path) -> dict[tuple[str, str], list[int]]:
@@ -414,9 +443,17 @@ def main(argv=None) -> int:
                          "after those that resume the unfinished runs under --resume")
     ap.add_argument("--resume", type=Path, default=ROOT / ".resume",
                     help="where ingest.py parks unfinished runs (default: .resume)")
+    ap.add_argument("--fit-s", type=float, default=None, metavar="SECONDS",
+                    help="with --next: only as many of its K seeds as one job of SECONDS on --card is projected "
+                         "to finish, from the ledger's batches on that card")
+    ap.add_argument("--card", default=None, help="with --fit-s: the card the job runs on, e.g. H100 or H200")
     args = ap.parse_args(argv)
     if args.next is not None and args.next < 1:
         ap.error(f"--next: a batch has at least one seed, not {args.next}")
+    if (args.fit_s is not None or args.card is not None) and (args.next is None or args.fit_s is None or not args.card):
+        ap.error("--fit-s and --card go together, with --next K")
+    if args.fit_s is not None and args.fit_s <= 0:
+        ap.error(f"--fit-s: a job has a positive number of seconds, not {args.fit_s:g}")
     from actionbench.core.provenance import atomic_write_text
 
     table = rows(args.records)
@@ -438,7 +475,21 @@ def main(argv=None) -> int:
         for (e, a), seeds in pending.items():  # first, or the new batch would train them again
             print("resume: " + batch_command(e, a, seeds, resume=f"{display_path(args.resume, ROOT)}/{e}"))
         nxt = next_batch(table, args.next, [(e, a, s) for (e, a), seeds in pending.items() for s in seeds])
-        print("next batch: " + (batch_command(*nxt) if nxt else "none, the study is complete"))
+        if nxt and args.fit_s is not None:
+            e, a, seeds = nxt
+            fit = fit_seeds(processes(table), e, len(seeds), args.fit_s, args.card)
+            if fit is None:
+                print(f"fit: no batch of 2 or more seeds on a card named like {args.card!r} in the ledger to project from")
+            else:
+                print(f"fit: {fit['seeds']} of {len(seeds)} seeds in {args.fit_s:.0f} s on {args.card} (projected "
+                      + ("" if fit["seeds"] else "for one seed ") +
+                      f"{fit['projected_s']:.0f} s: start-up {fit['startup_s']:.0f} s + {fit['per_seed_s']:.0f} s per seed, "
+                      f"the slowest of {fit['batches']} batches of {', '.join(fit['experiments'])} on that card)")
+                if not fit["seeds"]:
+                    print("next batch: none fits; a longer job, or a batch that resumes from its checkpoints in the next one")
+                    return 0
+                nxt = (e, a, seeds[:fit["seeds"]])
+        print("next batch: " + (batch_command(*nxt, budget_s=args.fit_s) if nxt else "none, the study is complete"))
     return 0
 
 

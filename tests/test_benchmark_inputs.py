@@ -353,6 +353,44 @@ def test_study_next_batch_leaves_the_runs_waiting_to_resume(tmp_path, capsys):
     assert 'next batch: EXP=fig-pick-sim SPACES=joint_velocity SEEDS="0 1" ' in out
 
 
+def test_study_fit_keeps_as_many_seeds_as_the_cards_measured_batches_say_a_job_finishes(tmp_path, capsys):
+    """--fit-s: the card's shortest start-up plus its slowest seconds per seed, scaled to the
+    experiment's length; single-seed and resumed processes and other cards do not count."""
+    ledger = _load("study_ledger")
+    pick, push = ledger.STUDY["fig-pick-sim"], ledger.STUDY["fig-push-sim"]
+
+    def proc(card, seeds, seconds, startup, from_step=0, exp="fig-pick-sim"):
+        return {"key": (exp, "joint_velocity", seeds, from_step), "card": card, "env_steps": len(seeds.split()) * pick,
+                "seconds": seconds, "startup_s": startup}
+
+    procs = [proc("NVIDIA H100 80GB HBM3", "0 1 2 3", 1226.0, 26.0),   # 300 s per seed
+             proc("NVIDIA H100 80GB HBM3", "4 5 6 7 8", 1400.0, 150.0),  # 250 s per seed, a colder start
+             proc("NVIDIA H100 80GB HBM3", "9", 100.0, 20.0),            # one seed: not a batch
+             proc("NVIDIA H100 80GB HBM3", "1 2", 60.0, 5.0, from_step=pick),  # resumed: no start-up to learn from
+             proc("NVIDIA H200", "0 1 2 3 4", 1030.0, 30.0)]             # another card
+    fit = ledger.fit_seeds(procs, "fig-pick-sim", 6, 1226.0, "H100")
+    assert (fit["seeds"], fit["startup_s"], fit["per_seed_s"], fit["batches"]) == (4, 26.0, 300.0, 2)
+    assert ledger.fit_seeds(procs, "fig-pick-sim", 6, 1225.0, "H100")["seeds"] == 3
+    assert ledger.fit_seeds(procs, "fig-pick-sim", 2, 5000.0, "H100")["seeds"] == 2  # never more than asked for
+    assert ledger.fit_seeds(procs, "fig-push-sim", 6, 1226.0, "H100")["per_seed_s"] == pytest.approx(300.0 * push / pick)
+    none = ledger.fit_seeds(procs, "fig-pick-sim", 4, 300.0, "H100")
+    assert none["seeds"] == 0 and none["projected_s"] == 326.0  # one seed's projection
+    assert ledger.fit_seeds(procs, "fig-pick-sim", 4, 3000.0, "A100") is None
+    records = tmp_path / "records"
+    records.mkdir()
+    args = ["--records", str(records), "--out", str(tmp_path / "study.csv"), "--page", str(tmp_path / "study.md"),
+            "--resume", str(tmp_path / "none")]
+    ledger.main(args + ["--next", "3", "--fit-s", "1200", "--card", "H100"])
+    out = capsys.readouterr().out
+    assert "fit: no batch of 2 or more seeds on a card named like 'H100'" in out
+    assert 'next batch: EXP=fig-pick-sim SPACES=joint_velocity SEEDS="0 1 2" BATCH_SEEDS=3 STEPS=15000000 BUDGET_S=1200 ' in out
+    for bad in (["--fit-s", "1200"], ["--next", "3", "--fit-s", "1200"], ["--next", "3", "--card", "H100"],
+                ["--next", "3", "--fit-s", "0", "--card", "H100"]):
+        with pytest.raises(SystemExit):
+            ledger.main(args + bad)
+    assert "--fit-s" in capsys.readouterr().err
+
+
 def test_training_unchanged_compares_what_was_computed_not_how_long_it_took(tmp_path):
     probe = _load("training_unchanged", "benchmarks/probes")
     old, new = tmp_path / "old.csv", tmp_path / "new.csv"
