@@ -173,8 +173,9 @@ each pair are chosen for the twin and robot tables. Pick runs count only under t
 current pick rule (task revision 1: guided starts as the reference code has them).
 Push has no guided starts, and its four seed-0 runs count: they were trained with the paper's
 networks at commits 110d691 (v), b50098f (dq) and 343c78a (dx, xdot), and a small CPU training
-run of each at its commit and at f26da53 (2026-12-22) and again at ffbc62b (2026-12-25), the paper's networks pinned, writes the same
-`metrics.csv`, every loss, reward and evaluation equal to the last digit
+run of each at its commit and at f26da53 (2026-12-22), and again at ffbc62b (2026-12-25), the
+paper's networks pinned, writes the same `metrics.csv`, every loss, reward and evaluation equal
+to the last digit
 (`python benchmarks/probes/training_unchanged.py 110d691 --experiment fig-push-sim`, the same
 with `b50098f --action-space joint_position_increment` and `343c78a --action-space
 ee_pose_increment --action-space ee_pose_velocity`; JSON `training_unchanged-*` in
