@@ -56,8 +56,9 @@ HOST_TIMING: list[str] = []
 MISSED_WINDOW_S = 0.010  # docs/real-robot.md: such reflexes came 2-6 ms after the late cycle
 #: Attempts of a test whose failures all came with host-timing violations only: on a 2-core
 #: host 4 of 36 strict runs met such a violation in the same test twice in a row, and with three
-#: attempts 1 of 12 three times (2026-12-25, docs/real-robot.md).
-HOST_TIMING_ATTEMPTS = 3
+#: attempts 1 of 12 and later 2 of 5 three times, each in the fuzzed-policy test (2026-12-25,
+#: docs/real-robot.md).
+HOST_TIMING_ATTEMPTS = 5
 SERVER_LOG: list[Path] = []  # the franka_sim fixture's server log
 
 
