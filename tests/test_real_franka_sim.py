@@ -348,8 +348,8 @@ def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
     before = len(HOST_TIMING)
     attempt, calls = attempt_that([missed, late], [missed, late], ["ok"])
     assert retry_host_timing("t", attempt, log) == 3 and len(HOST_TIMING) == before + 2
-    attempt, calls = attempt_that([missed, late], [missed, late], [missed, late], ["ok"])
-    with pytest.raises(RuntimeError):
+    attempt, calls = attempt_that(*[[missed, late]] * HOST_TIMING_ATTEMPTS, ["ok"])
+    with pytest.raises(RuntimeError):  # the last attempt's failure stands
         retry_host_timing("t", attempt, log)
     assert len(calls) == HOST_TIMING_ATTEMPTS
     for first in ([missed, late, own], [own], []):  # an own violation, or a failure with none logged
