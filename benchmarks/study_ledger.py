@@ -143,16 +143,11 @@ def processes(table: list[dict]) -> list[dict]:
 
 
 def totals(table: list[dict]) -> dict:
-    """Device seconds per card (each training process counted once), runs done and left."""
-    seen, per_card = set(), {}
-    for r in table:
-        if not r["in_study"]:
-            continue
-        for part in r["_device"]:
-            if part["key"] in seen:
-                continue
-            seen.add(part["key"])
-            per_card[part["card"]] = per_card.get(part["card"], 0.0) + part["seconds"]
+    """Device seconds per card (each training process counted once, at its wall time as
+    ``processes`` has it), runs done and left."""
+    per_card = {}
+    for p in processes(table):
+        per_card[p["card"]] = per_card.get(p["card"], 0.0) + p["seconds"]
     done = {(r["experiment"], r["action_space"], r["seed"]) for r in table if r["in_study"]}
     left = [(e, a, s) for e in STUDY for a in SPACES for s in SEEDS if (e, a, s) not in done]
     return {"device_s_per_card": per_card, "runs_done": len(done), "runs_left": len(left),
