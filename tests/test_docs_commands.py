@@ -94,6 +94,16 @@ def test_the_docs_show_commands():
     assert {"train", "reproduce", "report", "ablate", "final-eval"} <= shown, shown
 
 
+def test_ci_runs_the_readme_test_command():
+    """The README gives one command for the main job and one for the tests; CI runs the second."""
+    readme = (ROOT / "README.md").read_text()
+    for command in ("bash scripts/quickstart.sh", "bash scripts/test.sh"):
+        assert f"```bash\n{command}\n```" in readme, command
+        assert (ROOT / command.split()[1]).exists(), command
+    ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines() if line and not line.startswith("#")]
+    assert ci[-1] == "exec bash scripts/test.sh", ci
+
+
 @pytest.mark.parametrize("where,command", CASES, ids=[w for w, _ in CASES])
 def test_documented_command_parses(where, command):
     try:

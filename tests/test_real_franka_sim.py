@@ -79,6 +79,18 @@ def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
     return timing, own
 
 
+def since_late(violation: str, log_lines: list[str]) -> str:
+    """How long before ``violation`` the client last missed a cycle and the server last sent a
+    state late (the report prints it beside each violation of the commands' own)."""
+    t = _log_time(violation)
+    ago = {}
+    for line in log_lines:
+        for key, event in (("missed cycle", "command missed:"), ("late state", "state late:")):
+            if event in line and _log_time(line) <= t:
+                ago[key] = 1e3 * (t - _log_time(line)).total_seconds()
+    return "(" + ", ".join(f"last {key} {ms:.0f} ms before" for key, ms in ago.items()) + ")" if ago else "(no late cycle before it)"
+
+
 def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING_ATTEMPTS):
     """``attempt()``, run again (up to ``attempts`` times in all) while it fails and every
     violation the server logged to ``log`` while it ran came right after cycles the client
@@ -321,6 +333,11 @@ def test_violations_right_after_missed_cycles_are_told_apart():
     timing, own = host_timing_split(log)
     assert timing == [log[1]] and own == [log[2]]
     assert host_timing_split(log[1:]) == ([], log[1:3])  # no missed cycle before either
+    late = "2026-12-25 01:21:38,395 INFO command_peaks: state late: 4.1 ms after the last state (one a millisecond is due)"
+    assert host_timing_split(log[1:2] + [late] + log[2:]) == ([], log[1:3])  # the server's late states are logged, not excuses
+    assert since_late(log[2], log[:3]) == "(last missed cycle 12 ms before)"
+    assert since_late(log[2], log[1:2] + [late] + log[2:]) == "(last late state 5 ms before)"
+    assert since_late(log[1], log[1:]) == "(no late cycle before it)"
 
 
 def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
@@ -378,6 +395,7 @@ LAUNCHER = r'''
 the process argv[2] (the test run), however that one ends."""
 import logging, os, socket as _socket, sys, threading, time, types
 host, parent, strict = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1"
+STATE_LATE_S = 0.003
 # The stand-in robot runs ahead of the test process in the scheduler, as a real Panda's
 # Control box (its own computer) is never late for its 1 kHz cycle: without it, a busy CPU
 # delays franka-sim's threads and the server judges a command a cycle late. nice -10 where
@@ -458,9 +476,29 @@ def _watch_commands():
         log.info("command missed: the client did not answer state %d; the server extrapolates the cycle", closed_id)
         return extrapolate(self, closed_id)
 
+    # The stand-in robot's own lateness (a real Control box has none), for the report only: a
+    # state that goes out STATE_LATE_S or more after the last one during a motion, and one that
+    # goes out with the client's last command still unapplied (the drain gate timed out).
+    gate, account, last_state = MotionSessionMixin._drain_gate, MotionSessionMixin._account_for_communication_cycle, [0.0]
+
+    def drain_gate(self, answer_deadline=0.0):
+        waited = gate(self, answer_deadline)
+        if waited >= self._DRAIN_GATE_TIMEOUT:
+            log.info("state late: the server sends a state with the client's last command unapplied after %.1f ms", 1e3 * waited)
+        return waited
+
+    def cycle(self):
+        now = time.perf_counter()
+        gap, last_state[0] = now - last_state[0], now
+        account(self)
+        if gap >= STATE_LATE_S and self.robot_state.state["control_command_success_rate"] > 0:
+            log.info("state late: %.1f ms after the last state (one a millisecond is due)", 1e3 * gap)
+
     checker.MotionLimitChecker._check_position = position
     checker.MotionLimitChecker._check_velocity = velocity
     MotionSessionMixin._extrapolate_missed_cycle = missed
+    MotionSessionMixin._drain_gate = drain_gate
+    MotionSessionMixin._account_for_communication_cycle = cycle
 
 
 _watch_commands()
@@ -798,6 +836,7 @@ def test_watchdog_stops_motion_on_franka_sim(sim_io, capsys):
 
 
 @pytest.mark.franka_sim
+@rerun_after_host_timing_violation
 def test_dry_run_sends_nothing_to_franka_sim(sim_io):
     _home(sim_io)
     driver = sim_io.driver
@@ -963,6 +1002,7 @@ def test_motion_limit_report(franka_sim, capsys):
     log_lines = franka_sim["log"].read_text().splitlines()
     lines = [line for line in log_lines if "motion limit violated" in line]
     missed = [line for line in log_lines if "command missed:" in line]
+    late = [line for line in log_lines if "state late:" in line]
     peaks = {}  # the last (largest) peak logged per quantity
     for line in log_lines:
         m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
@@ -971,10 +1011,10 @@ def test_motion_limit_report(franka_sim, capsys):
     timing, own = host_timing_split(log_lines)
     with capsys.disabled():
         print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}), {len(timing)} of them within "
-              f"{1e3 * MISSED_WINDOW_S:.0f} ms after a cycle the client missed; {len(missed)} missed cycle(s); "
+              f"{1e3 * MISSED_WINDOW_S:.0f} ms after a cycle the client missed; {len(missed)} cycle(s) the client missed, {len(late)} state(s) the server sent late; "
               f"{len(REFLEXES)} reflex(es) cleared between tests; {len(HOST_TIMING)} test(s) run again after such a violation")
         for line in lines[:10]:
-            print("  ", line.split("motion limit violated: ")[-1], "(after a missed cycle)" if line in timing else "")
+            print("  ", line.split("motion limit violated: ")[-1], "(after a missed cycle)" if line in timing else since_late(line, log_lines))
         for entry in HOST_TIMING:
             print("   run again:", entry)
         for name, peak in peaks.items():
