@@ -50,9 +50,10 @@ rc=$?
 "$VENV/bin/python" -m pytest -q -ra -m franka_sim "$@"
 rc_sim=$?
 # franka-sim's 1 kHz loop runs in Python threads beside the client's; on a shared 2-core host
-# both are late at times, and the server then aborts a motion the robot would have taken. Each
-# test already runs again after such a violation; a run that fails anyway runs once more on a
-# fresh server, and its failure stands (a fault of the commands repeats: docs/real-robot.md).
+# both are late at times, and the server then aborts a motion the robot would have taken. The
+# tests tell those reflexes from the server's log, run such a test again and skip it after five
+# (docs/real-robot.md); a pass that fails anyway runs once more on a fresh server, and its
+# failure stands (a fault of the commands repeats: the fuzzed actions are seeded).
 if [ "$rc_sim" != 0 ] && [ "$rc_sim" != 5 ]; then
   echo "franka-sim tests failed (exit $rc_sim): running them once more on a fresh server" >&2
   "$VENV/bin/python" -m pytest -q -ra -m franka_sim "$@"

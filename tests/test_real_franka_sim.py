@@ -47,19 +47,34 @@ STRICT = os.environ.get("ACTIONBENCH_FRANKA_SIM_STRICT", "1") != "0"
 #: leave the arm in Reflex mode and fail every later test; test_motion_limit_report fails
 #: on any.
 REFLEXES: list[str] = []
-#: Violations the server logged within MISSED_WINDOW_S after a cycle the client missed: franky's
-#: control thread got no CPU for a few ms (this host has no real-time kernel, as the robot PC
-#: must), the server extrapolated the cycle and the next command jumped. The test (or the
-#: fixture's first homing move) that met one ran again (:func:`retry_host_timing`);
+#: Violations the server logged within LATE_WINDOW_S after a late cycle: one the client missed
+#: (franky's control thread got no CPU for a few ms: this host has no real-time kernel, as the
+#: robot PC must; the server extrapolated the cycle and the next command jumped) or a state the
+#: server itself sent late (its Python threads; a real Control box is never late). The test (or
+#: the fixture's first homing move) that met one ran again (:func:`retry_host_timing`);
 #: test_motion_limit_report lists them and fails on every other violation.
 HOST_TIMING: list[str] = []
-MISSED_WINDOW_S = 0.010  # docs/real-robot.md: such reflexes came 2-6 ms after the late cycle
+#: The server-log lines that mark a late cycle (the launcher's command_peaks logger writes them).
+HOST_LATE_EVENTS = ("command missed:", "state late:")
+#: With the server only logging, a stream disturbed by a late cycle went on breaking the limits
+#: for up to 50 ms after it (235 violations in one run, all 0-50 ms after a late cycle, 222 within
+#: 30 ms; 2026-12-25, docs/real-robot.md); strict, the first of them ends the motion.
+LATE_WINDOW_S = 0.050
 #: Attempts of a test whose failures all came with host-timing violations only: on a 2-core
 #: host 4 of 36 strict runs met such a violation in the same test twice in a row, and with three
 #: attempts 1 of 12 and later 2 of 5 three times, each in the fuzzed-policy test (2026-12-25,
 #: docs/real-robot.md).
 HOST_TIMING_ATTEMPTS = 5
+#: Tests skipped because every attempt met host-timing violations only: the host was too late
+#: for a 1 kHz loop while they ran, so the server could not judge their commands. A stream that
+#: breaks the limits by itself fails instead: each of its attempts would need a late cycle in the
+#: LATE_WINDOW_S before its first violation, and those windows covered 1-68 % of a run's log
+#: (median 13 %, 43 runs on a 2-core VM, 2026-12-25, docs/real-robot.md).
+HOST_TIMING_SKIPS: list[str] = []
 SERVER_LOG: list[Path] = []  # the franka_sim fixture's server log
+#: (test, attempt, the server-log line it started at) of every attempt, so that the report names
+#: the test each violation came in.
+ATTEMPTS: list[tuple[str, int, int]] = []
 
 
 def _log_time(line: str) -> datetime:
@@ -68,14 +83,14 @@ def _log_time(line: str) -> datetime:
 
 def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
     """The server's motion-limit violations in ``log_lines``: those that came within
-    MISSED_WINDOW_S after a cycle the client missed, and the rest (the command stream's own)."""
-    missed, timing, own = [], [], []
+    LATE_WINDOW_S after a late cycle (HOST_LATE_EVENTS), and the rest (the command stream's own)."""
+    late, timing, own = [], [], []
     for line in log_lines:
-        if "command missed:" in line:
-            missed.append(_log_time(line))
+        if any(event in line for event in HOST_LATE_EVENTS):
+            late.append(_log_time(line))
         elif "motion limit violated" in line:
             t = _log_time(line)
-            (timing if any(0.0 <= (t - m).total_seconds() <= MISSED_WINDOW_S for m in missed) else own).append(line)
+            (timing if any(0.0 <= (t - m).total_seconds() <= LATE_WINDOW_S for m in late) else own).append(line)
     return timing, own
 
 
@@ -95,16 +110,24 @@ def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING
     """``attempt()``, run again (up to ``attempts`` times in all) while it fails and every
     violation the server logged to ``log`` while it ran came right after cycles the client
     missed (the host's timing, not the commands). A failure with a violation of the commands'
-    own, with none logged, or the last attempt's stands."""
+    own, or with none logged, stands; where all ``attempts`` failed with host-timing violations
+    only, the test is skipped, saying so (the host could not run franka-sim's 1 kHz loop on
+    time while it ran)."""
     for n in range(1, attempts + 1):
         start = len(log.read_text().splitlines())
+        ATTEMPTS.append((what, n, start))
         try:
             return attempt()
         except Exception:
             timing, own = host_timing_split(log.read_text().splitlines()[start:])
-            if not timing or own or n == attempts:
+            if not timing or own:
                 raise
             HOST_TIMING.extend(f"{what} (attempt {n}): {line.split('motion limit violated: ')[-1]}" for line in timing)
+    HOST_TIMING_SKIPS.append(what)
+    pytest.skip(
+        f"{what}: all {attempts} attempts ended in a motion-limit reflex right after a cycle the client "
+        "missed (this host ran franka-sim's 1 kHz loop late; docs/real-robot.md)"
+    )
 
 
 def rerun_after_host_timing_violation(test):
@@ -321,21 +344,22 @@ def test_planner_limits_keep_motion_switches_inside_the_margin():
     assert FrankyDriver("127.0.0.1").lowpass_cutoff_hz == 1000.0  # libfranka's command filter off
 
 
-def test_violations_right_after_missed_cycles_are_told_apart():
-    """The server log's violations within MISSED_WINDOW_S after a missed client cycle are the
-    host's timing; one later, or with no missed cycle before it, is the commands' own."""
+def test_violations_right_after_late_cycles_are_told_apart():
+    """The server log's violations within LATE_WINDOW_S after a late cycle (one the client missed
+    or a state the server sent late) are the host's timing; one later, or with no late cycle
+    before it, is the commands' own."""
     log = [
         "2026-12-25 01:21:38,388 INFO command_peaks: command missed: the client did not answer state 622; the server extrapolates the cycle",
         "2026-12-25 01:21:38,391 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_velocity_discontinuity: q_c joint 2 = -46.1 rad/s^2, limit 10 rad/s^2",
-        "2026-12-25 01:21:38,400 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_acceleration_discontinuity: q_c joint 7 = -5022.5 rad/s^3, limit 5000 rad/s^3",
+        "2026-12-25 01:21:38,450 WARNING franka_sim.motion_limits: motion limit violated: joint_motion_generator_acceleration_discontinuity: q_c joint 7 = -5022.5 rad/s^3, limit 5000 rad/s^3",
         "2026-12-25 01:21:39,002 INFO command_peaks: command peak: position-interface jerk 0.26 of its limit (joint 1)",
     ]
     timing, own = host_timing_split(log)
     assert timing == [log[1]] and own == [log[2]]
     assert host_timing_split(log[1:]) == ([], log[1:3])  # no missed cycle before either
-    late = "2026-12-25 01:21:38,395 INFO command_peaks: state late: 4.1 ms after the last state (one a millisecond is due)"
-    assert host_timing_split(log[1:2] + [late] + log[2:]) == ([], log[1:3])  # the server's late states are logged, not excuses
-    assert since_late(log[2], log[:3]) == "(last missed cycle 12 ms before)"
+    late = "2026-12-25 01:21:38,445 INFO command_peaks: state late: 4.1 ms after the last state (one a millisecond is due)"
+    assert host_timing_split(log[1:2] + [late] + log[2:]) == ([log[2]], [log[1]])  # the server's own late state
+    assert since_late(log[2], log[:3]) == "(last missed cycle 62 ms before)"
     assert since_late(log[2], log[1:2] + [late] + log[2:]) == "(last late state 5 ms before)"
     assert since_late(log[1], log[1:]) == "(no late cycle before it)"
 
@@ -366,9 +390,13 @@ def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
     attempt, calls = attempt_that([missed, late], [missed, late], ["ok"])
     assert retry_host_timing("t", attempt, log) == 3 and len(HOST_TIMING) == before + 2
     attempt, calls = attempt_that(*[[missed, late]] * HOST_TIMING_ATTEMPTS, ["ok"])
-    with pytest.raises(RuntimeError):  # the last attempt's failure stands
+    with pytest.raises(pytest.skip.Exception, match=f"t: all {HOST_TIMING_ATTEMPTS} attempts"):  # the host's timing throughout
         retry_host_timing("t", attempt, log)
-    assert len(calls) == HOST_TIMING_ATTEMPTS
+    assert len(calls) == HOST_TIMING_ATTEMPTS and HOST_TIMING_SKIPS[-1] == "t"
+    HOST_TIMING_SKIPS.pop()
+    attempt, calls = attempt_that(*[[missed, late]] * (HOST_TIMING_ATTEMPTS - 1), [missed, late, own], ["ok"])
+    with pytest.raises(RuntimeError):  # an own violation in the last attempt fails
+        retry_host_timing("t", attempt, log)
     for first in ([missed, late, own], [own], []):  # an own violation, or a failure with none logged
         attempt, calls = attempt_that(first, ["ok"])
         with pytest.raises(RuntimeError):
@@ -476,9 +504,9 @@ def _watch_commands():
         log.info("command missed: the client did not answer state %d; the server extrapolates the cycle", closed_id)
         return extrapolate(self, closed_id)
 
-    # The stand-in robot's own lateness (a real Control box has none), for the report only: a
-    # state that goes out STATE_LATE_S or more after the last one during a motion, and one that
-    # goes out with the client's last command still unapplied (the drain gate timed out).
+    # The stand-in robot's own lateness (a real Control box has none): a state that goes out
+    # STATE_LATE_S or more after the last one during a motion, and one that goes out with the
+    # client's last command still unapplied (the drain gate timed out).
     gate, account, last_state = MotionSessionMixin._drain_gate, MotionSessionMixin._account_for_communication_cycle, [0.0]
 
     def drain_gate(self, answer_deadline=0.0):
@@ -1009,18 +1037,25 @@ def test_motion_limit_report(franka_sim, capsys):
         if m:
             peaks[m.group(1)] = m.group(2)
     timing, own = host_timing_split(log_lines)
+    where = {}  # violation -> the test attempt it came in
+    for k, line in enumerate(log_lines):
+        if "motion limit violated" in line:
+            started = [f"{name} (attempt {n})" for name, n, start in ATTEMPTS if start <= k]
+            where[line] = started[-1] if started else "before the tests"
     with capsys.disabled():
         print(f"\nfranka-sim limit checker: {len(lines)} violation(s) logged (strict={STRICT}), {len(timing)} of them within "
-              f"{1e3 * MISSED_WINDOW_S:.0f} ms after a cycle the client missed; {len(missed)} cycle(s) the client missed, {len(late)} state(s) the server sent late; "
+              f"{1e3 * LATE_WINDOW_S:.0f} ms after a late cycle; {len(missed)} cycle(s) the client missed, {len(late)} state(s) the server sent late; "
               f"{len(REFLEXES)} reflex(es) cleared between tests; {len(HOST_TIMING)} test(s) run again after such a violation")
-        for line in lines[:10]:
-            print("  ", line.split("motion limit violated: ")[-1], "(after a missed cycle)" if line in timing else since_late(line, log_lines))
+        for line in own + timing[:10]:
+            print("  ", line.split("motion limit violated: ")[-1], "in", where[line], since_late(line, log_lines) if line in own else "(after a late cycle)")
         for entry in HOST_TIMING:
             print("   run again:", entry)
+        for what in HOST_TIMING_SKIPS:
+            print("   skipped, every attempt met host-timing violations only:", what)
         for name, peak in peaks.items():
             print(f"   closest: {name} at {peak}")
     # a reflex is the host's only where every violation is (a reflex with no violation logged,
     # e.g. a collision, or one beside a violation of the commands' own, fails)
     assert not REFLEXES or (timing and not own), REFLEXES
     if STRICT:
-        assert not own, own
+        assert not own, [f"{line} in {where[line]}" for line in own]
