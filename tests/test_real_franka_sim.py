@@ -108,8 +108,8 @@ def since_late(violation: str, log_lines: list[str]) -> str:
 
 def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING_ATTEMPTS):
     """``attempt()``, run again (up to ``attempts`` times in all) while it fails and every
-    violation the server logged to ``log`` while it ran came right after cycles the client
-    missed (the host's timing, not the commands). A failure with a violation of the commands'
+    violation the server logged to ``log`` while it ran came right after late cycles (the
+    host's timing, not the commands: :func:`host_timing_split`). A failure with a violation of the commands'
     own, or with none logged, stands; where all ``attempts`` failed with host-timing violations
     only, the test is skipped, saying so (the host could not run franka-sim's 1 kHz loop on
     time while it ran)."""
@@ -125,8 +125,8 @@ def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING
             HOST_TIMING.extend(f"{what} (attempt {n}): {line.split('motion limit violated: ')[-1]}" for line in timing)
     HOST_TIMING_SKIPS.append(what)
     pytest.skip(
-        f"{what}: all {attempts} attempts ended in a motion-limit reflex right after a cycle the client "
-        "missed (this host ran franka-sim's 1 kHz loop late; docs/real-robot.md)"
+        f"{what}: all {attempts} attempts ended in a motion-limit reflex right after a late cycle "
+        "(this host ran franka-sim's 1 kHz loop late; docs/real-robot.md)"
     )
 
 
