@@ -467,6 +467,7 @@ def _watch_commands():
 
         check_position, check_velocity = checker.MotionLimitChecker._check_position, checker.MotionLimitChecker._check_velocity
         extrapolate = MotionSessionMixin._extrapolate_missed_cycle
+        gate, account = MotionSessionMixin._drain_gate, MotionSessionMixin._account_for_communication_cycle
     except (ImportError, AttributeError) as exc:
         log.warning("command peaks: not available for this franka-sim (%s)", exc)
         return
@@ -507,7 +508,7 @@ def _watch_commands():
     # The stand-in robot's own lateness (a real Control box has none): a state that goes out
     # STATE_LATE_S or more after the last one during a motion, and one that goes out with the
     # client's last command still unapplied (the drain gate timed out).
-    gate, account, last_state = MotionSessionMixin._drain_gate, MotionSessionMixin._account_for_communication_cycle, [0.0]
+    last_state = [0.0]
 
     def drain_gate(self, answer_deadline=0.0):
         waited = gate(self, answer_deadline)
