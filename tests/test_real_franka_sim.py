@@ -54,8 +54,9 @@ REFLEXES: list[str] = []
 #: the fixture's first homing move) that met one ran again (:func:`retry_host_timing`);
 #: test_motion_limit_report lists them and fails on every other violation.
 HOST_TIMING: list[str] = []
-#: The server-log lines that mark a late cycle (the launcher's command_peaks logger writes them).
-HOST_LATE_EVENTS = ("command missed:", "state late:")
+#: The server-log lines that mark a late cycle, by what was late (the launcher's command_peaks
+#: logger writes them).
+HOST_LATE_EVENTS = {"missed cycle": "command missed:", "late state": "state late:"}
 #: With the server only logging, a stream disturbed by a late cycle went on breaking the limits
 #: for up to 50 ms after it (235 violations in one run, all 0-50 ms after a late cycle, 222 within
 #: 30 ms; 2026-12-25, docs/real-robot.md); strict, the first of them ends the motion.
@@ -86,7 +87,7 @@ def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
     LATE_WINDOW_S after a late cycle (HOST_LATE_EVENTS), and the rest (the command stream's own)."""
     late, timing, own = [], [], []
     for line in log_lines:
-        if any(event in line for event in HOST_LATE_EVENTS):
+        if any(event in line for event in HOST_LATE_EVENTS.values()):
             late.append(_log_time(line))
         elif "motion limit violated" in line:
             t = _log_time(line)
@@ -100,7 +101,7 @@ def since_late(violation: str, log_lines: list[str]) -> str:
     t = _log_time(violation)
     ago = {}
     for line in log_lines:
-        for key, event in (("missed cycle", "command missed:"), ("late state", "state late:")):
+        for key, event in HOST_LATE_EVENTS.items():
             if event in line and _log_time(line) <= t:
                 ago[key] = 1e3 * (t - _log_time(line)).total_seconds()
     return "(" + ", ".join(f"last {key} {ms:.0f} ms before" for key, ms in ago.items()) + ")" if ago else "(no late cycle before it)"
@@ -1030,8 +1031,8 @@ def test_motion_limit_report(franka_sim, capsys):
     missed (franky's control thread has no real-time kernel here)."""
     log_lines = franka_sim["log"].read_text().splitlines()
     lines = [line for line in log_lines if "motion limit violated" in line]
-    missed = [line for line in log_lines if "command missed:" in line]
-    late = [line for line in log_lines if "state late:" in line]
+    missed = [line for line in log_lines if HOST_LATE_EVENTS["missed cycle"] in line]
+    late = [line for line in log_lines if HOST_LATE_EVENTS["late state"] in line]
     peaks = {}  # the last (largest) peak logged per quantity
     for line in log_lines:
         m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
