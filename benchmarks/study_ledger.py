@@ -263,6 +263,9 @@ NOTES = {
         "XLA and Warp caches carried from the xdot job; `actionbench final-eval fig-pick-sim --action-space "
         "ee_pose_velocity` beside it for its first 3 minutes; 17,605 MiB in use while training (`nvidia-smi` "
         "counts what the process holds, not XLA's peak: the batches of 5 held ~38,170 MiB); the whole job 1,133 s",
+    ("fig-pick-sim", "joint_position_increment", "5 6 7 8 9", 0):
+        "XLA and Warp caches carried from the pick v job (`benchmarks/gpu/cache.sh`); 18,247 MiB in use "
+        "while training (`nvidia-smi`); the whole job, export and packing included, 1,227 s",
 }
 
 
