@@ -266,6 +266,9 @@ NOTES = {
     ("fig-pick-sim", "joint_position_increment", "5 6 7 8 9", 0):
         "XLA and Warp caches carried from the pick v job (`benchmarks/gpu/cache.sh`); 18,247 MiB in use "
         "while training (`nvidia-smi`); the whole job, export and packing included, 1,227 s",
+    ("fig-pick-sim", "ee_pose_increment", "5 6 7 8 9", 0):
+        "XLA and Warp caches carried from the H100 job of dx seeds 0-4, 28 s of start-up on the H200; "
+        "38,165 MiB in use while training (`nvidia-smi`); the whole job, export and packing included, 1,283 s",
 }
 
 
