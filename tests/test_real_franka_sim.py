@@ -107,6 +107,32 @@ def since_late(violation: str, log_lines: list[str]) -> str:
     return "(" + ", ".join(f"last {key} {ms:.0f} ms before" for key, ms in ago.items()) + ")" if ago else "(no late cycle before it)"
 
 
+def closest_approaches(log_lines: list[str]) -> list[str]:
+    """Per quantity, the largest peak of the commands the server logged (it logs one each time a
+    peak grows, so the last is the largest). One logged within LATE_WINDOW_S after a late cycle
+    measures the host's timing rather than the commands: the line then names the largest logged
+    outside those windows, before it."""
+    peaks, own_peaks, late_at = {}, {}, []
+    for line in log_lines:
+        if any(event in line for event in HOST_LATE_EVENTS.values()):
+            late_at.append(_log_time(line))
+        m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
+        if m:
+            t = _log_time(line)
+            after_late = any(0.0 <= (t - x).total_seconds() <= LATE_WINDOW_S for x in late_at)
+            peaks[m.group(1)] = (m.group(2), after_late)
+            if not after_late:
+                own_peaks[m.group(1)] = m.group(2)
+    out = []
+    for name, (peak, after_late) in peaks.items():
+        if not after_late:
+            out.append(f"{name} at {peak}")
+        else:
+            own = f"at {own_peaks[name]}" if name in own_peaks else "no peak logged"
+            out.append(f"{name} {own} outside the {1e3 * LATE_WINDOW_S:.0f} ms after late cycles (before {peak} within them)")
+    return out
+
+
 def retry_host_timing(what: str, attempt, log: Path, attempts: int = HOST_TIMING_ATTEMPTS):
     """``attempt()``, run again (up to ``attempts`` times in all) while it fails and every
     violation the server logged to ``log`` while it ran came right after late cycles (the
@@ -363,6 +389,26 @@ def test_violations_right_after_late_cycles_are_told_apart():
     assert since_late(log[2], log[:3]) == "(last missed cycle 62 ms before)"
     assert since_late(log[2], log[1:2] + [late] + log[2:]) == "(last late state 5 ms before)"
     assert since_late(log[1], log[1:]) == "(no late cycle before it)"
+
+
+def test_closest_approaches_tell_peaks_after_late_cycles_apart():
+    """A command peak logged right after a late cycle is labelled as such, beside the largest
+    logged outside those windows."""
+    log = [
+        "2026-12-25 01:21:38,100 INFO command_peaks: command peak: position-interface jerk 0.26 of its limit (joint 1)",
+        "2026-12-25 01:21:38,200 INFO command_peaks: command peak: velocity-interface velocity 0.2438 of its limit (joint 1)",
+        "2026-12-25 01:21:38,388 INFO command_peaks: command missed: the client did not answer state 622; the server extrapolates the cycle",
+        "2026-12-25 01:21:38,391 INFO command_peaks: command peak: position-interface jerk 172.0000 of its limit (joint 4)",
+        "2026-12-25 01:21:38,395 INFO command_peaks: command peak: position-acceleration jerk 0.5 of its limit (joint 2)",
+    ]
+    assert closest_approaches(log) == [
+        "position-interface jerk at 0.26 of its limit (joint 1) outside the 50 ms after late cycles "
+        "(before 172.0000 of its limit (joint 4) within them)",
+        "velocity-interface velocity at 0.2438 of its limit (joint 1)",
+        "position-acceleration jerk no peak logged outside the 50 ms after late cycles (before 0.5 of its limit (joint 2) within them)",
+    ]
+    assert closest_approaches(log[:2]) == ["position-interface jerk at 0.26 of its limit (joint 1)",
+                                           "velocity-interface velocity at 0.2438 of its limit (joint 1)"]
 
 
 def test_host_timing_failures_are_retried_and_others_stand(tmp_path):
@@ -1033,11 +1079,6 @@ def test_motion_limit_report(franka_sim, capsys):
     lines = [line for line in log_lines if "motion limit violated" in line]
     missed = [line for line in log_lines if HOST_LATE_EVENTS["missed cycle"] in line]
     late = [line for line in log_lines if HOST_LATE_EVENTS["late state"] in line]
-    peaks = {}  # the last (largest) peak logged per quantity
-    for line in log_lines:
-        m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
-        if m:
-            peaks[m.group(1)] = m.group(2)
     timing, own = host_timing_split(log_lines)
     where = {}  # violation -> the test attempt it came in
     for k, line in enumerate(log_lines):
@@ -1054,8 +1095,8 @@ def test_motion_limit_report(franka_sim, capsys):
             print("   run again:", entry)
         for what in HOST_TIMING_SKIPS:
             print("   skipped, every attempt met host-timing violations only:", what)
-        for name, peak in peaks.items():
-            print(f"   closest: {name} at {peak}")
+        for line in closest_approaches(log_lines):
+            print("   closest:", line)
     # a reflex is the host's only where every violation is (a reflex with no violation logged,
     # e.g. a collision, or one beside a violation of the commands' own, fails)
     assert not REFLEXES or (timing and not own), REFLEXES
