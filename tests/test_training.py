@@ -944,6 +944,41 @@ def test_time_limit_then_sigkill_then_resume_is_bit_identical(reference_run, tmp
 
 
 @pytest.mark.slow
+def test_a_resumed_run_traces_its_programs_in_a_fresh_runs_order(reference_run, tmp_path, monkeypatch):
+    """MJX-Warp numbers its FFI calls in the order a process traces them, and the number is
+    part of each program's persistent-cache key (``PPOTrainer.trace_evaluation``): a resumed
+    process traces the evaluation before the env reset and the training step, as a fresh run
+    does with its step-0 evaluation, so that it loads what the fresh run compiled."""
+    from actionbench.plugins.training.run import get_trainer, resolve_train_config, run_training
+
+    cfg, _ = resolve_train_config("fig-pick-sim", NUM_ENVS, STEPS, TINY)
+    trainer = get_trainer(cfg, ACTION_SPACE, [0])  # the reference run's, compiled
+    used = []
+
+    class Recorder:
+        def __init__(self, name, fn):
+            self.name, self.fn = name, fn
+
+        def __call__(self, *args, **kwargs):
+            used.append(self.name)
+            return self.fn(*args, **kwargs)
+
+        def trace(self, *args, **kwargs):
+            used.append(self.name)
+            return self.fn.trace(*args, **kwargs)
+
+    for name in ("_eval", "_reset", "_train_step"):
+        monkeypatch.setattr(trainer, name, Recorder(name, getattr(trainer, name)))
+    out = tmp_path / "order"
+    first = run_training(cfg, ACTION_SPACE, 0, out, progress=False, stop_after_epochs=1)
+    fresh, used[:] = list(used), []
+    again = run_training(cfg, ACTION_SPACE, 0, out, progress=False, stop_after_epochs=1)
+    assert not first["resumed_from"] and again["resumed_from"], (first, again)
+    in_order = ["_eval", "_reset", "_train_step"]
+    assert list(dict.fromkeys(fresh)) == list(dict.fromkeys(used)) == in_order, (fresh, used)
+
+
+@pytest.mark.slow
 def test_batched_seeds_real_env_match_single_runs_and_resume(reference_run, tmp_path):
     """Batched seeds on the MJX env (seeds 0 and 1, 8 worlds), each seed in its own
     randomized worlds: two epochs in one process leave seed 0 bit for bit at the reference

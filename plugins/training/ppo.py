@@ -715,13 +715,30 @@ class PPOTrainer:
         the eval env's worlds or in ``model_fields`` (another seed's held-out worlds)."""
         if self._eval is None:
             return {}
+        t = time.perf_counter()
+        acc = jax.device_get(self._eval(*self._eval_args(state, index, model_fields)))
+        dt = time.perf_counter() - t
+        return summarize_eval(acc, dt, self.cfg.num_eval_envs * self.cfg.eval_episode_steps)
+
+    def _eval_args(self, state: TrainState, index: Optional[int], model_fields) -> tuple:
         idx = int(state.epoch) if index is None else int(index)
         key = jax.random.fold_in(state.eval_key, idx)
         fields = self._model_fields(self.eval_env) if model_fields is None else model_fields
-        t = time.perf_counter()
-        acc = jax.device_get(self._eval(state.core.normalizer_params, state.core.params.policy, key, fields))
-        dt = time.perf_counter() - t
-        return summarize_eval(acc, dt, self.cfg.num_eval_envs * self.cfg.eval_episode_steps)
+        return state.core.normalizer_params, state.core.params.policy, key, fields
+
+    def trace_evaluation(self, state: TrainState, eval_fields=None) -> None:
+        """Trace the evaluation program of one seed of ``state`` now, before any training step.
+
+        MJX-Warp's FFI calls number themselves in the order a process traces them (warp's
+        ``FfiCallable.call_id``), and the number is part of the program, so of its
+        persistent-cache key. A fresh run traces its step-0 evaluation before the training
+        step; a resumed one would trace the training step first and miss every entry the
+        fresh run compiled. Tracing the evaluation first in both keeps the order, so a resumed
+        process loads what the first one compiled. The later call reuses this trace."""
+        if self._eval is None:
+            return
+        fields = None if eval_fields is None else list(eval_fields)[0]
+        self._eval.trace(*self._eval_args(self.seed_state(state, 0), None, fields))
 
     def evaluate_seeds(self, state, eval_fields=None) -> list[dict]:
         """:meth:`evaluate` of each seed of a (stacked) state, one after another with the

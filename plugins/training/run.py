@@ -462,6 +462,7 @@ def _train_group(cfg, action_space: str, group, out_root: Path, *, progress, cfg
     stopped = False
     last_epoch_s = epoch_estimate_s
     try:
+        trainer.trace_evaluation(state, trainer.eval_fields)  # a resumed process's programs as a fresh one's
         if not runs[0].rows:  # initial evaluation at step 0 (brax: when num_evals > 1)
             evaluate_and_log([{}] * len(runs))
             for r in runs:
