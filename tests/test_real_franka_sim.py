@@ -82,16 +82,24 @@ def _log_time(line: str) -> datetime:
     return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
 
 
-def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
-    """The server's motion-limit violations in ``log_lines``: those that came within
-    LATE_WINDOW_S after a late cycle (HOST_LATE_EVENTS), and the rest (the command stream's own)."""
-    late, timing, own = [], [], []
+def _after_late_cycles(log_lines: list[str], marker: str):
+    """(line, whether it came within LATE_WINDOW_S after a late cycle: HOST_LATE_EVENTS) for
+    each line of ``log_lines`` that contains ``marker``."""
+    late = []
     for line in log_lines:
         if any(event in line for event in HOST_LATE_EVENTS.values()):
             late.append(_log_time(line))
-        elif "motion limit violated" in line:
+        elif marker in line:
             t = _log_time(line)
-            (timing if any(0.0 <= (t - m).total_seconds() <= LATE_WINDOW_S for m in late) else own).append(line)
+            yield line, any(0.0 <= (t - m).total_seconds() <= LATE_WINDOW_S for m in late)
+
+
+def host_timing_split(log_lines: list[str]) -> tuple[list[str], list[str]]:
+    """The server's motion-limit violations in ``log_lines``: those that came within
+    LATE_WINDOW_S after a late cycle (HOST_LATE_EVENTS), and the rest (the command stream's own)."""
+    timing, own = [], []
+    for line, after_late in _after_late_cycles(log_lines, "motion limit violated"):
+        (timing if after_late else own).append(line)
     return timing, own
 
 
@@ -112,14 +120,10 @@ def closest_approaches(log_lines: list[str]) -> list[str]:
     peak grows, so the last is the largest). One logged within LATE_WINDOW_S after a late cycle
     measures the host's timing rather than the commands: the line then names the largest logged
     outside those windows, before it."""
-    peaks, own_peaks, late_at = {}, {}, []
-    for line in log_lines:
-        if any(event in line for event in HOST_LATE_EVENTS.values()):
-            late_at.append(_log_time(line))
+    peaks, own_peaks = {}, {}
+    for line, after_late in _after_late_cycles(log_lines, "command peak: "):
         m = re.search(r"command peak: (.+) ([0-9.]+ of its limit \(joint \d\))", line)
         if m:
-            t = _log_time(line)
-            after_late = any(0.0 <= (t - x).total_seconds() <= LATE_WINDOW_S for x in late_at)
             peaks[m.group(1)] = (m.group(2), after_late)
             if not after_late:
                 own_peaks[m.group(1)] = m.group(2)
