@@ -737,7 +737,7 @@ class PPOTrainer:
         process loads what the first one compiled. The later call reuses this trace."""
         if self._eval is None:
             return
-        fields = None if eval_fields is None else list(eval_fields)[0]
+        fields = None if eval_fields is None else eval_fields[0]
         self._eval.trace(*self._eval_args(self.seed_state(state, 0), None, fields))
 
     def evaluate_seeds(self, state, eval_fields=None) -> list[dict]:
